@@ -1,0 +1,26 @@
+"""Shared pieces of the command modules: consoles, option types, the debug flag."""
+
+from __future__ import annotations
+
+import os
+
+from rich.console import Console
+
+#: Standard output (tables, summaries).
+out = Console(highlight=False)
+#: Standard error (warnings and errors), never wrapped so an error stays on one line.
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+state = {"debug": bool(os.environ.get("CUBLI_SYSID_DEBUG"))}
+
+
+def warn(message: str) -> None:
+    """Print a one-line warning on stderr."""
+    err.print(f"warning: {message}", markup=False)
+
+
+def not_yet(name: str) -> None:
+    """Used by commands whose capability has not landed yet."""
+    from cubli_sysid.errors import CubliError
+
+    raise CubliError(f"'{name}' is not yet available in this version")

@@ -1,0 +1,107 @@
+"""Entry point of the ``cubli-sysid`` command line.
+
+Errors follow one pattern: a problem the user caused (:class:`cubli_sysid.CubliError`,
+a missing file, a bad option) prints one line on stderr and exits with code 2, without
+a traceback; ``--debug`` (or ``CUBLI_SYSID_DEBUG=1``) shows the traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+import warnings
+
+import click
+import typer
+
+from cubli_sysid import CubliError, CubliWarning, __version__
+
+from . import commands
+from ._common import err, state
+
+app = typer.Typer(
+    name="cubli-sysid",
+    help=(
+        "Frequency-domain system identification of the Cubli balancing on an edge: "
+        "design a multisine, simulate or log an experiment, estimate FRFs, fit the "
+        "physical parameters, report."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"cubli-sysid {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Show the version and exit."
+    ),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks of errors."),
+) -> None:
+    """Frequency-domain system identification workbench for the Cubli."""
+    if debug:
+        state["debug"] = True
+
+
+for _name, _func in commands.COMMANDS:
+    app.command(_name)(_func)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+    if issubclass(category, CubliWarning):
+        err.print(f"warning: {message}", markup=False)
+    else:  # pragma: no cover - foreign warnings keep the standard format
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
+def _fail(message: str, code: int = 2) -> None:
+    if state["debug"]:
+        traceback.print_exc()
+    err.print(f"cubli-sysid: error: {message}", markup=False)
+    sys.exit(code)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the command line; exit code 0 on success, 2 on user error, 1 on internal error."""
+    warnings.showwarning = _show_warning
+    if argv is None and "--debug" in sys.argv[1:]:
+        state["debug"] = True
+    try:
+        rv = app(args=argv, prog_name="cubli-sysid", standalone_mode=False)
+    except click.exceptions.UsageError as exc:
+        exc.show()
+        sys.exit(2)
+    except click.exceptions.Abort:
+        err.print("cubli-sysid: aborted", markup=False)
+        sys.exit(130)
+    except KeyboardInterrupt:
+        err.print("cubli-sysid: interrupted; no partial output was left", markup=False)
+        sys.exit(130)
+    except CubliError as exc:
+        _fail(" ".join(str(exc).split()) or type(exc).__name__)
+    except click.exceptions.ClickException as exc:
+        _fail(exc.format_message())
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        _fail(f"{exc.strerror}: {exc.filename}")
+    except Exception as exc:  # a bug: say so, without hiding it
+        if state["debug"]:
+            traceback.print_exc()
+        err.print(
+            f"cubli-sysid: internal error: {type(exc).__name__}: {exc} "
+            "(please report it; --debug shows the traceback)",
+            markup=False,
+        )
+        sys.exit(1)
+    sys.exit(rv if isinstance(rv, int) else 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,131 @@
+"""Safe file handling shared by every command.
+
+Outputs are written to a temporary file in the destination directory and renamed into
+place only when complete, so an interrupted command leaves no partial file. An existing
+output is refused unless ``force`` is given, and an output may never be one of the inputs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from importlib.resources import files
+from pathlib import Path
+
+from ..errors import CubliError
+
+
+def data_path(*parts: str) -> Path:
+    """Path of a file shipped in the package's ``data`` directory.
+
+    Parameters
+    ----------
+    *parts : str
+        Path components below ``data/``, e.g. ``("params", "cubli-edge-nominal.toml")``.
+
+    Returns
+    -------
+    pathlib.Path
+        The file's path (it exists in source checkouts and installed packages alike).
+    """
+    return Path(str(files("cubli_sysid.data").joinpath(*parts)))
+
+
+def check_input_file(path: str | os.PathLike[str], what: str = "input") -> Path:
+    """Return ``path`` as a Path if it is an existing, readable, non-empty regular file.
+
+    Raises
+    ------
+    CubliError
+        If the file is missing, a directory, unreadable or empty.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise CubliError(f"{what} file not found: {p}")
+    if p.is_dir():
+        raise CubliError(f"{what} is a directory, not a file: {p}")
+    if not os.access(p, os.R_OK):
+        raise CubliError(f"{what} file is not readable: {p}")
+    if p.stat().st_size == 0:
+        raise CubliError(f"{what} file is empty: {p}")
+    return p
+
+
+def check_output_path(
+    path: str | os.PathLike[str],
+    force: bool = False,
+    inputs: Iterable[str | os.PathLike[str]] = (),
+) -> Path:
+    """Validate an output path before any work is done.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+    force : bool
+        Allow replacing an existing file.
+    inputs : iterable of path-like
+        Input files of the command; the output may be none of them (never overwrite an input).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    CubliError
+        Output exists without ``force``, is an input, is a directory, or its directory
+        does not exist or is not writable.
+    """
+    p = Path(path)
+    for inp in inputs:
+        ip = Path(inp)
+        if ip.exists() and p.exists() and os.path.samefile(ip, p):
+            raise CubliError(f"output {p} is also an input; refusing to overwrite an input")
+    if p.is_dir():
+        raise CubliError(f"output is a directory: {p}")
+    if p.exists() and not force:
+        raise CubliError(f"output exists: {p} (use --force to replace it)")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise CubliError(f"output directory does not exist: {parent}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise CubliError(f"output directory is not writable: {parent}")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_output(
+    path: str | os.PathLike[str],
+    force: bool = False,
+    inputs: Iterable[str | os.PathLike[str]] = (),
+) -> Iterator[Path]:
+    """Context manager yielding a temporary path that replaces ``path`` on success.
+
+    The temporary file lives in the destination directory (so the final rename is
+    atomic on POSIX); it is removed if the block raises, including on KeyboardInterrupt.
+
+    Examples
+    --------
+    >>> with atomic_output("design.h5", force=True) as tmp:   # doctest: +SKIP
+    ...     write_design(tmp, design)
+    """
+    p = check_output_path(path, force=force, inputs=inputs)
+    parent = p.parent if str(p.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
+    try:
+        yield tmp
+        if p.exists() and not force:  # appeared while we worked
+            raise CubliError(f"output exists: {p} (use --force to replace it)")
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise

@@ -1,0 +1,16 @@
+"""The command line answers --help and --version and errors the project's way."""
+
+from cubli_sysid import __version__
+
+
+def test_version(cli):
+    r = cli("--version")
+    assert r.code == 0
+    assert __version__ in r.stdout
+
+
+def test_help_lists_every_command(cli):
+    r = cli("--help")
+    assert r.code == 0
+    for name in ("design", "simulate", "estimate", "fit", "report", "demo", "inspect"):
+        assert name in r.stdout
