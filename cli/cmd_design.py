@@ -1,10 +1,90 @@
-"""`cubli-sysid design`."""
+"""`cubli-sysid design`: a random-phase multisine excitation (paper eq. 25)."""
 
 from __future__ import annotations
 
-from ._common import not_yet
+from pathlib import Path
+
+import typer
+
+from ._common import out
 
 
-def design() -> None:
-    """Not yet available in this version."""
-    not_yet("design")
+def design(
+    output: Path = typer.Option(..., "-o", "--output", help="Design file to write (HDF5)."),
+    fs: float = typer.Option(50.0, "--fs", help="Sample rate [Hz]."),
+    f_min: float = typer.Option(0.1, "--f-min", help="Lowest line [Hz] (>= --df)."),
+    f_max: float = typer.Option(5.0, "--f-max", help="Highest line [Hz] (< fs/2)."),
+    df: float = typer.Option(
+        0.1, "--df", help="Line spacing [Hz]; N = fs/df samples a period must be an integer."
+    ),
+    realizations: int = typer.Option(4, "--realizations", help="R, phase realizations (>= 2)."),
+    periods: int = typer.Option(7, "--periods", help="P, recorded periods each (>= 2)."),
+    transient_periods: int = typer.Option(
+        1, "--transient-periods", help="Periods played first and dropped (>= 0)."
+    ),
+    rms: float = typer.Option(0.15, "--rms", help="Rms of the whole signal [A]."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    lines: str = typer.Option(
+        "full", "--lines",
+        help="full | odd | random-odd (one odd line per group left out for detection).",
+    ),
+    group_size: int = typer.Option(
+        3, "--group-size", help="Consecutive odd lines per group, for --lines random-odd."
+    ),
+    phases: str = typer.Option(
+        "random", "--phases",
+        help="random | schroeder | minimized (crest factor lowered from the random start).",
+    ),
+    amplitudes: Path | None = typer.Option(
+        None, "--amplitudes",
+        help="CSV 'f,amplitude' of the amplitude spectrum shape (default flat), "
+        "interpolated onto the lines; scaled to --rms.",
+    ),
+    max_current: float | None = typer.Option(
+        None, "--max-current",
+        help="Refuse a design whose peak exceeds this [A]; default the nominal i_max (5 A).",
+    ),
+    export: list[str] = typer.Option(
+        [], "--export",
+        help="Also write 'csv' (one per realization) or 'c' (header) beside -o; repeatable.",
+    ),
+    force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+) -> None:
+    """Design a random-phase multisine excitation and write it (with optional exports)."""
+    from cubli_sysid.io.export import make_design_files
+
+    result = make_design_files(
+        output, export=export, force=force, fs=fs, f_min=f_min, f_max=f_max, df=df,
+        realizations=realizations, periods=periods, transient_periods=transient_periods,
+        rms=rms, seed=seed, lines=lines, group_size=group_size, phases=phases,
+        amplitude_spectrum=amplitudes, max_current=max_current,
+    )
+    _print_summary(result)
+
+
+def _print_summary(result) -> None:  # noqa: ANN001
+    from rich.table import Table
+
+    s = result.summary
+    info = Table(show_header=False, box=None, pad_edge=False)
+    info.add_column(style="bold")
+    info.add_column()
+    info.add_row("lines", f"{s.n_lines} ({s.line_type}), {s.f_low:g} to {s.f_high:g} Hz "
+                 f"every {s.df:g} Hz" + (f", {s.n_detection} detection lines"
+                                         if s.n_detection else ""))
+    info.add_row("phases", s.phase_type)
+    info.add_row("period", f"N = {s.samples_per_period} samples at {s.fs:g} Hz = "
+                 f"{s.period_duration:g} s")
+    info.add_row("experiment", f"R = {s.realizations} x ({s.transient_periods} transient + "
+                 f"P = {s.periods}) periods = {s.duration:g} s ({s.duration / 60:.1f} min)")
+    out.print(info)
+    table = Table(title=None)
+    table.add_column("realization", justify="right")
+    table.add_column("rms [A]", justify="right")
+    table.add_column("peak [A]", justify="right")
+    table.add_column("crest factor", justify="right")
+    for i in range(s.realizations):
+        table.add_row(str(i), f"{s.rms[i]:.4f}", f"{s.peak[i]:.4f}", f"{s.crest[i]:.3f}")
+    out.print(table)
+    for p in result.files:
+        out.print(f"wrote {p}", markup=False)

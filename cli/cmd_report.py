@@ -2,9 +2,38 @@
 
 from __future__ import annotations
 
-from ._common import not_yet
+from pathlib import Path
+
+import typer
+
+from ._common import out
 
 
-def report() -> None:
-    """Not yet available in this version."""
-    not_yet("report")
+def report(
+    frf: Path = typer.Argument(..., help="FRF file written by 'estimate' (HDF5)."),
+    fit: Path | None = typer.Argument(
+        None, help="Fit JSON written by 'fit' (optional; without it the FRF alone)."
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="Report file: .html (self-contained) or .pdf."
+    ),
+    experiment: Path | None = typer.Option(
+        None, "--experiment", help="Experiment HDF5 file for the time-domain view."
+    ),
+    realization: int = typer.Option(
+        0, "--realization", help="Realization shown in the time-domain view."
+    ),
+    title: str | None = typer.Option(None, "--title", help="Report title."),
+    fmt: str | None = typer.Option(
+        None, "--format", help="html or pdf (default: from the output's suffix)."
+    ),
+    force: bool = typer.Option(False, "--force", help="Replace an existing output."),
+) -> None:
+    """Write an HTML or PDF report: paper Fig. 8 per output, summary, fit, reproducibility."""
+    from cubli_sysid.report import write_report
+
+    res = write_report(output, frf, fit, experiment, force=force, fmt=fmt, title=title,
+                       realization=realization)
+    pages = f", {res.pages} pages" if res.pages is not None else ""
+    out.print(f"wrote {res.path} ({res.format}, {res.figures} figures, {res.tables} tables"
+              f"{pages})", markup=False)

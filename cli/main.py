@@ -19,6 +19,18 @@ from cubli_sysid import CubliError, CubliWarning, __version__
 from . import commands
 from ._common import err, state
 
+try:  # typer >= 0.20 ships its own copy of click, whose exceptions are not click's
+    from typer._click import exceptions as _typer_click
+except ImportError:  # pragma: no cover - older typer raises click's own exceptions
+    _typer_click = click.exceptions
+_USAGE_ERRORS = (click.exceptions.UsageError, _typer_click.UsageError)
+_NO_ARGS = tuple(
+    m.NoArgsIsHelpError for m in (click.exceptions, _typer_click)
+    if hasattr(m, "NoArgsIsHelpError")
+)
+_CLICK_ERRORS = (click.exceptions.ClickException, typer.exceptions.TyperException)
+_ABORTS = (click.exceptions.Abort, typer.Abort)
+
 app = typer.Typer(
     name="cubli-sysid",
     help=(
@@ -65,6 +77,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):  #
 def _fail(message: str, code: int = 2) -> None:
     if state["debug"]:
         traceback.print_exc()
+    message = " ".join(str(message).split())  # always one line
     err.print(f"cubli-sysid: error: {message}", markup=False)
     sys.exit(code)
 
@@ -76,10 +89,13 @@ def main(argv: list[str] | None = None) -> None:
         state["debug"] = True
     try:
         rv = app(args=argv, prog_name="cubli-sysid", standalone_mode=False)
-    except click.exceptions.UsageError as exc:
-        exc.show()
-        sys.exit(2)
-    except click.exceptions.Abort:
+    except _NO_ARGS as exc:  # bare ``cubli-sysid``: the help, not an error
+        print(exc.format_message())
+        sys.exit(0)
+    except _USAGE_ERRORS as exc:
+        where = exc.ctx.command_path if exc.ctx is not None else "cubli-sysid"
+        _fail(f"{exc.format_message()} (see '{where} --help')")
+    except _ABORTS:
         err.print("cubli-sysid: aborted", markup=False)
         sys.exit(130)
     except KeyboardInterrupt:
@@ -87,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(130)
     except CubliError as exc:
         _fail(" ".join(str(exc).split()) or type(exc).__name__)
-    except click.exceptions.ClickException as exc:
+    except _CLICK_ERRORS as exc:
         _fail(exc.format_message())
     except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         _fail(f"{exc.strerror}: {exc.filename}")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -94,7 +95,7 @@ class EdgeParams:
 
     K_m: float = 25.1e-3
     C_w: float = 0.05e-3
-    Theta: float = 6.38e-3
+    Theta: float = 5.38e-3
     Theta_w: float = 0.57e-3
     m_h: float = 0.419
     m_w: float = 0.204
@@ -186,6 +187,12 @@ def params_from_mapping(doc: Mapping, origin: str = "parameters") -> EdgeParams:
     """Validate a parsed parameter document (see :func:`read_params`)."""
     allowed_top = {"schema", "description", "parameters", "sources"}
     unknown = set(doc) - allowed_top
+    misplaced = sorted(unknown & set(PARAM_INFO))
+    if misplaced:
+        raise CubliError(
+            f"{origin}: {', '.join(misplaced)} must be inside the [parameters] table "
+            "(missing [parameters] header?)"
+        )
     if unknown:
         raise CubliError(
             f"{origin}: unknown top-level key(s) {', '.join(sorted(unknown))}; "
@@ -216,7 +223,11 @@ def format_params(
     """TOML text of a parameter file, each value commented with its unit and meaning."""
 
     def q(s: str) -> str:
-        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # TOML basic string: escape backslash, quote and every control character
+        body = s.replace("\\", "\\\\").replace('"', '\\"')
+        return '"' + "".join(
+            f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else c for c in body
+        ) + '"'
 
     lines = [
         "# cubli-sysid edge parameters; SI units (see the comment of each value)",
@@ -231,7 +242,8 @@ def format_params(
     if sources:
         lines += ["", "[sources]"]
         for name, text in sources.items():
-            lines.append(f"{name} = {q(' '.join(str(text).split()))}")
+            key = name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else q(name)
+            lines.append(f"{key} = {q(' '.join(str(text).split()))}")
     return "\n".join(lines) + "\n"
 
 
@@ -434,6 +446,34 @@ class DiscreteModel:
     def B_d(self) -> np.ndarray:
         """Total input matrix ``B_0 + B_1`` (the ZOH ``B_d`` when there is no delay)."""
         return self.B_0 + self.B_1
+
+
+def delay_augmented(dm: DiscreteModel) -> tuple[np.ndarray, np.ndarray]:
+    """State-space form of a delayed :class:`DiscreteModel` without delayed inputs.
+
+    The state is ``(x_k, u_{k-1}, ..., u_{k-d-1})`` (3 + d + 1 entries) and
+    ``xi_{k+1} = Phi xi_k + Gamma u_k``; without delay the extra entry ``u_{k-1}``
+    does not act on ``x``.
+
+    Returns
+    -------
+    Phi : ndarray, shape (4 + d, 4 + d)
+    Gamma : ndarray, shape (4 + d,)
+    """
+    n, d = dm.A_d.shape[0], dm.d
+    m = n + d + 1
+    Phi = np.zeros((m, m))
+    Gam = np.zeros(m)
+    Phi[:n, :n] = dm.A_d
+    if d == 0:
+        Gam[:n] = dm.B_0
+    else:
+        Phi[:n, n + d - 1] = dm.B_0
+    Phi[:n, n + d] += dm.B_1
+    Gam[n] = 1.0
+    for i in range(1, d + 1):
+        Phi[n + i, n + i - 1] = 1.0
+    return Phi, Gam
 
 
 def _split_delay(tau: float, T: float) -> tuple[int, float]:
@@ -811,7 +851,7 @@ class LQRDesign:
 
 #: Bryson's-rule scales of the nominal LQR: the largest acceptable tilt [rad], housing
 #: rate [rad/s] and wheel rate [rad/s], and current [A].
-LQR_SCALES = {"theta_h": 0.02, "omega_h": 0.5, "omega_w": 200.0, "u": 1.0}
+LQR_SCALES = {"theta_h": 0.02, "omega_h": 0.5, "omega_w": 20.0, "u": 1.0}
 
 
 def lqr_edge(
@@ -823,9 +863,9 @@ def lqr_edge(
     """Nominal discrete LQR of the edge (``scipy.linalg.solve_discrete_are``).
 
     Default weights follow Bryson's rule with :data:`LQR_SCALES`:
-    ``Q = diag(1/0.02^2, 1/0.5^2, 1/200^2)`` (tilt 0.02 rad, housing rate 0.5 rad/s,
-    wheel rate 200 rad/s) and ``R = 1/1^2`` (current 1 A). The design uses the
-    delay-free ZOH model at ``fs``.
+    ``Q = diag(1/0.02^2, 1/0.5^2, 1/20^2)`` (tilt 0.02 rad, housing rate 0.5 rad/s,
+    wheel rate 20 rad/s, which brings the wheel-speed mode to about 1.3 s) and
+    ``R = 1/1^2`` (current 1 A). The design uses the delay-free ZOH model at ``fs``.
 
     Returns
     -------
@@ -854,23 +894,28 @@ def lqr_edge(
 def loop_margins(
     params: EdgeParams, K: np.ndarray, fs: float, n_freq: int = 20000
 ) -> tuple[tuple[float, float], float]:
-    """Gain and phase margins of the loop ``L(z) = K (zI - A_d)^-1 B_d`` at the plant input.
+    """Gain and phase margins of the loop ``L(z) = K G(z)`` broken at the plant input.
+
+    ``G(z) = (zI - A_d)^-1 (B_0 + B_1 z^-1) z^-d`` includes the input delay
+    ``params.tau`` (``(zI - A_d)^-1 B_d`` without delay).
 
     Returns
     -------
     gain_margin : (float, float)
-        Smallest and largest factor ``k`` for which ``A_d - k B_d K`` stays stable
-        (found by bisection on the spectral radius).
+        Smallest and largest factor ``k`` for which the loop ``u_k = -k K x_k`` stays
+        stable (bisection on the spectral radius of the delay-augmented closed loop,
+        see :func:`delay_augmented`).
     phase_margin_deg : float
         Smallest distance [deg] of ``arg L`` from -180 deg where ``|L| = 1``
         (``inf`` if ``|L|`` never crosses 1).
     """
     dm = discretize(params, fs, tau=params.tau)
-    Ad, Bd = dm.A_d, dm.B_d
+    Phi, Gam = delay_augmented(dm)
     K = np.asarray(K, dtype=float)
+    K_aug = np.concatenate([K, np.zeros(Phi.shape[0] - K.size)])
 
     def stable(k: float) -> bool:
-        return bool(np.max(np.abs(np.linalg.eigvals(Ad - k * np.outer(Bd, K)))) < 1.0)
+        return bool(np.max(np.abs(np.linalg.eigvals(Phi - k * np.outer(Gam, K_aug)))) < 1.0)
 
     def edge(lo: float, hi: float) -> float:  # lo stable, hi unstable
         for _ in range(60):

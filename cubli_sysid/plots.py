@@ -1,0 +1,315 @@
+"""Figures of the workbench, drawn from data.
+
+Every function here takes arrays, dicts or an :class:`~cubli_sysid.frf.FRFData` and returns a
+:class:`matplotlib.figure.Figure`; nothing is estimated here beyond trivial transforms (dB,
+degrees, ratios). The figures are built on :class:`matplotlib.figure.Figure` directly, never
+through pyplot, so the library leaves no global plotting state behind and works headless.
+
+The frequency-response figure follows paper Fig. 8: the measured ``|G_hat|`` (green), the
+total standard deviation ``sigma_G`` (red), the noise standard deviation ``sigma_G,n``
+(light blue), the fitted model (blue) and the absolute error ``|G_hat - G_model|`` (purple),
+all in dB; below it the phase and the total-over-noise variance ratio.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+#: Paper Fig. 8 colours.
+COLORS = {
+    "G": "#2ca02c",  # green: measured FRF
+    "total": "#d62728",  # red: total standard deviation
+    "noise": "#8fc7e8",  # light blue: noise standard deviation
+    "model": "#1f4fb4",  # blue: fitted model
+    "error": "#9467bd",  # purple: absolute error
+    "negative": "#d62728",
+    "ratio": "#404040",
+}
+
+#: Page-sized figure (inches) used for the full-page figures of the report.
+PAGE_FIGSIZE = (8.27, 10.5)
+
+
+def _db_amplitude(x: np.ndarray) -> np.ndarray:
+    """``20 log10 |x|`` with zeros mapped to NaN (not drawn)."""
+    a = np.abs(np.asarray(x))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 20.0 * np.log10(a)
+    out[~np.isfinite(out)] = np.nan
+    return out
+
+
+def _db_power(v: np.ndarray) -> np.ndarray:
+    """``10 log10 v`` for a variance (an amplitude squared); v <= 0 maps to NaN."""
+    v = np.asarray(v, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 10.0 * np.log10(v)
+    out[~np.isfinite(out)] = np.nan
+    return out
+
+
+def _wrapped_deg(G: np.ndarray) -> np.ndarray:
+    return np.degrees(np.angle(G))
+
+
+def _break_wraps(y: np.ndarray, jump: float = 180.0) -> np.ndarray:
+    """Insert NaN where a wrapped phase jumps, so a line is not drawn across the wrap."""
+    y = np.array(y, dtype=float)
+    if y.size > 1:
+        big = np.abs(np.diff(y)) > jump
+        y[1:][big] = np.nan
+    return y
+
+
+def g_unit(output_unit: str, input_unit: str = "A") -> str:
+    """Unit of an FRF ``output / input``, e.g. ``"(rad/s)/A"``."""
+    num = f"({output_unit})" if "/" in output_unit else output_unit
+    return f"{num}/{input_unit}" if output_unit else f"1/{input_unit}"
+
+
+def draw_magnitude(
+    ax,
+    f: np.ndarray,
+    G: np.ndarray,
+    var_total: np.ndarray,
+    var_noise: np.ndarray,
+    G_model: np.ndarray | None = None,
+    unit: str = "",
+    model_label: str = "fitted model",
+) -> None:
+    """Draw paper Fig. 8 on ``ax``: |G_hat|, sigma total, sigma noise, model, |error| [dB].
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    f : ndarray, shape (F,)
+        Frequencies [Hz].
+    G : ndarray, shape (F,), complex
+        Measured FRF.
+    var_total, var_noise : ndarray, shape (F,)
+        Total and noise variance of G [unit^2]; drawn as standard deviations.
+    G_model : ndarray, shape (F,), complex, optional
+        Model FRF at the same lines; with it the absolute error is drawn too.
+    unit : str
+        Unit of G (the dB reference).
+    """
+    ax.semilogx(f, _db_amplitude(G), "o-", color=COLORS["G"], ms=3.5, lw=1.0,
+                label=r"$|\hat G|$ measured")
+    ax.semilogx(f, _db_power(var_total), "s", color=COLORS["total"], ms=3.0,
+                label=r"$\hat\sigma_G$ total std")
+    ax.semilogx(f, _db_power(var_noise), "^", color=COLORS["noise"], ms=3.0,
+                label=r"$\hat\sigma_{G,n}$ noise std")
+    if G_model is not None:
+        ax.semilogx(f, _db_amplitude(G_model), "-", marker=".", color=COLORS["model"], ms=4,
+                    lw=1.2, label=model_label)
+        ax.semilogx(f, _db_amplitude(np.asarray(G) - np.asarray(G_model)), "d",
+                    color=COLORS["error"], ms=3.0, label=r"$|\hat G - G_{model}|$")
+    ax.set_ylabel(f"magnitude [dB re 1 {unit}]" if unit else "magnitude [dB]")
+    ax.grid(True, alpha=0.3)
+    # above the axes: never hides data, and far cheaper to place than loc="best"
+    ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.01, 1.0, 0.1), ncol=3,
+              mode="expand", borderaxespad=0.0, frameon=False)
+
+
+def draw_phase(ax, f: np.ndarray, G: np.ndarray, G_model: np.ndarray | None = None) -> None:
+    """Draw the phase of the measured FRF (and the model) in degrees, wrapped to +-180.
+
+    Same colours as :func:`draw_magnitude` (green measured, blue model); no legend.
+    """
+    ax.semilogx(f, _wrapped_deg(G), "o", color=COLORS["G"], ms=3.5, label=r"$\hat G$")
+    if G_model is not None:
+        ax.semilogx(f, _break_wraps(_wrapped_deg(G_model)), "-", color=COLORS["model"], lw=1.2,
+                    label="model")
+    ax.set_ylim(-185, 185)
+    ax.set_yticks(np.arange(-180, 181, 90))
+    ax.set_ylabel("phase [deg]")
+    ax.grid(True, alpha=0.3)
+
+
+def draw_variance_ratio(
+    ax,
+    f: np.ndarray,
+    var_total: np.ndarray,
+    var_noise: np.ndarray,
+    band: tuple[float, float] | None = None,
+    band_label: str = "range expected without nonlinear distortion",
+) -> None:
+    """Draw ``10 log10(var_total / var_noise)`` [dB] per line.
+
+    Lines where ``var_total < var_noise`` (a negative estimate of the nonlinear variance,
+    possible by chance) are drawn as open red markers below 0 dB, not hidden or clipped.
+
+    Parameters
+    ----------
+    band : (lo, hi), optional
+        A range of the linear ratio (e.g. 5 % and 95 % quantiles when there is no
+        nonlinear distortion), drawn as a grey band.
+    """
+    vt = np.asarray(var_total, dtype=float)
+    vn = np.asarray(var_noise, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = _db_power(vt / vn)
+    neg = vt < vn
+    if band is not None:
+        ax.axhspan(10 * np.log10(band[0]), 10 * np.log10(band[1]), color="0.85",
+                   label=band_label, zorder=0)
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    ax.semilogx(f[~neg], ratio[~neg], "o", color=COLORS["ratio"], ms=3.5,
+                label=r"$\hat\sigma^2_G / \hat\sigma^2_{G,n}$")
+    label = f"total < noise: negative nonlinear variance ({int(neg.sum())} of {neg.size})"
+    ax.semilogx(f[neg], ratio[neg], "o", mfc="none", color=COLORS["negative"], ms=4.5,
+                label=label)
+    ax.set_ylabel("total / noise variance [dB]")
+    ax.set_xlabel("frequency [Hz]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3,
+              frameon=False)
+
+
+def frf_figure(
+    f: np.ndarray,
+    G: np.ndarray,
+    var_total: np.ndarray,
+    var_noise: np.ndarray,
+    G_model: np.ndarray | None = None,
+    output: str = "",
+    unit: str = "",
+    band: tuple[float, float] | None = None,
+    title: str | None = None,
+    model_label: str = "fitted model",
+    band_label: str = "range expected without nonlinear distortion",
+    figsize: tuple[float, float] = PAGE_FIGSIZE,
+) -> Figure:
+    """Paper Fig. 8 for one output, with phase and variance-ratio panels below.
+
+    Parameters
+    ----------
+    f : ndarray, shape (F,)
+        Frequencies [Hz].
+    G : ndarray, shape (F,), complex
+        Measured FRF of ``output`` [unit].
+    var_total, var_noise : ndarray, shape (F,)
+        Total and noise variance of G [unit^2].
+    G_model : ndarray, shape (F,), complex, optional
+        Model FRF at the same frequencies.
+    output, unit : str
+        Output name and FRF unit, for titles and labels.
+    band : (lo, hi), optional
+        Linear variance-ratio range to shade (see :func:`draw_variance_ratio`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Three axes: magnitude, phase, variance ratio (sharing the frequency axis).
+    """
+    f = np.asarray(f, dtype=float)
+    fig = Figure(figsize=figsize)
+    # fixed margins: constrained layout would double the drawing time
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.1, top=0.92, hspace=0.08)
+    axs = fig.subplots(3, 1, sharex=True, height_ratios=[2.2, 1.2, 1.2])
+    draw_magnitude(axs[0], f, G, var_total, var_noise, G_model, unit, model_label)
+    draw_phase(axs[1], f, G, G_model)
+    draw_variance_ratio(axs[2], f, var_total, var_noise, band, band_label)
+    fig.suptitle(title if title is not None else f"FRF u -> {output}")
+    return fig
+
+
+def plot_frf(
+    frf,
+    output: str,
+    G_model: np.ndarray | None = None,
+    unit: str = "",
+    band: tuple[float, float] | None = None,
+    **kwargs,
+) -> Figure:
+    """:func:`frf_figure` for one output of an :class:`~cubli_sysid.frf.FRFData`."""
+    i = frf.output_index(output)
+    return frf_figure(frf.f, frf.G[i], frf.var_total[i], frf.var_noise[i], G_model=G_model,
+                      output=output, unit=unit, band=band, **kwargs)
+
+
+def time_figure(
+    t: np.ndarray,
+    signals: Mapping[str, np.ndarray],
+    units: Mapping[str, str] | None = None,
+    transient_end: float | None = None,
+    period: float | None = None,
+    title: str = "time domain",
+    figsize: tuple[float, float] = PAGE_FIGSIZE,
+) -> Figure:
+    """Stacked time traces of one realization (one axis per signal, shared time axis).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Time [s].
+    signals : mapping name -> ndarray (n,)
+        Signals in SI units, drawn in the given order.
+    units : mapping name -> str, optional
+    transient_end : float, optional
+        End of the transient periods [s]; that span is shaded and labelled.
+    period : float, optional
+        Period length [s]; period boundaries are drawn as thin lines.
+    """
+    units = dict(units or {})
+    names = list(signals)
+    fig = Figure(figsize=figsize)
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.06, top=0.95, hspace=0.1)
+    axs = np.atleast_1d(fig.subplots(max(len(names), 1), 1, sharex=True, squeeze=False)[:, 0])
+    t = np.asarray(t, dtype=float)
+    for ax, name in zip(axs, names, strict=False):
+        ax.plot(t, np.asarray(signals[name], dtype=float), lw=0.6, color="C0")
+        u = units.get(name, "")
+        ax.set_ylabel(f"{name} [{u}]" if u else name)
+        ax.grid(True, alpha=0.3)
+        if period is not None and period > 0 and t.size:
+            for tb in np.arange(period, t[-1] + 1e-12, period):
+                ax.axvline(tb, color="0.6", lw=0.4)
+        if transient_end is not None and transient_end > 0:
+            ax.axvspan(t[0] if t.size else 0.0, transient_end, color="0.9", zorder=0)
+    if transient_end is not None and transient_end > 0 and names:
+        axs[0].text(0.5 * transient_end, 1.0, "transient", ha="center", va="bottom",
+                    fontsize=7, transform=axs[0].get_xaxis_transform())
+    axs[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    return fig
+
+
+def correlation_figure(
+    names: Sequence[str], matrix: np.ndarray, title: str = "parameter correlation",
+    figsize: tuple[float, float] = (6.5, 5.5),
+) -> Figure:
+    """Heat map of a correlation matrix with the values written in the cells.
+
+    Parameters
+    ----------
+    names : sequence of str, length n
+    matrix : ndarray, shape (n, n)
+        Correlations in [-1, 1] (a diverging colour map centred on 0).
+    """
+    C = np.asarray(matrix, dtype=float)
+    n = len(names)
+    fig = Figure(figsize=figsize, layout="constrained")
+    ax = fig.subplots()
+    im = ax.imshow(C, cmap="RdBu_r", vmin=-1.0, vmax=1.0)
+    ax.set_xticks(range(n), labels=list(names), rotation=45, ha="right")
+    ax.set_yticks(range(n), labels=list(names))
+    for i in range(n):
+        for j in range(n):
+            v = C[i, j]
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=8,
+                    color="white" if abs(v) > 0.6 else "black")
+    fig.colorbar(im, ax=ax, label="correlation")
+    ax.set_title(title)
+    return fig
+
+
+#: Plot kinds a report may name, and the function drawing each.
+PLOTTERS = {
+    "frf": frf_figure,
+    "time": time_figure,
+    "correlation": correlation_figure,
+}
