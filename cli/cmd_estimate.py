@@ -2,14 +2,99 @@
 
 from __future__ import annotations
 
-from ._common import not_yet
+import json
+from pathlib import Path
+
+import typer
+
+from ._common import out
 
 
-def estimate() -> None:
-    """Not yet available in this version."""
-    not_yet("estimate")
+def estimate(
+    logs: list[Path] = typer.Argument(
+        ..., help="Experiment HDF5, MCAP file(s), rosbag2 directory, or foreign HDF5/.mat.",
+        show_default=False,
+    ),
+    output: Path = typer.Option(..., "-o", "--output", help="FRF file to write (HDF5)."),
+    design: Path | None = typer.Option(
+        None, "--design",
+        help="Design (or experiment/FRF) file; needed unless a log is an experiment file.",
+    ),
+    channels: Path | None = typer.Option(
+        None, "--channels",
+        help="Channel map TOML (default for MCAP: the simulator's layout).",
+    ),
+    input: str = typer.Option("u", "--input", help="Input signal name (denominator)."),
+    outputs: str = typer.Option(
+        "theta_h,omega_h,omega_w", "--outputs", help="Output signal names, comma-separated."
+    ),
+    reference: str = typer.Option(
+        "r", "--reference", help="Reference signal name (the logged multisine)."
+    ),
+    max_dropped: int = typer.Option(
+        0, "--max-dropped", min=0,
+        help="Dropped samples tolerated (and interpolated) per signal.",
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
+) -> None:
+    """Estimate FRFs with noise and total (co)variances (paper eqs. 26-30) from logs."""
+    from cubli_sysid.errors import CubliError
+    from cubli_sysid.frf import estimate_logs
+
+    outs = tuple(s.strip() for s in outputs.split(",") if s.strip())
+    if not outs:
+        raise CubliError("--outputs: give at least one signal name")
+    frf = estimate_logs(logs, output=output, design=design, channels=channels, input=input,
+                        outputs=outs, reference=reference, max_dropped=max_dropped,
+                        force=force)
+    q = frf.quality
+    if as_json:
+        out.print_json(json.dumps({"output": str(output), "summary": q.get("summary"),
+                                   "realizations": q.get("realizations"),
+                                   "warnings": q.get("warnings", [])}))
+        return
+    _print_summary(frf, output)
 
 
-def inspect() -> None:
-    """Not yet available in this version."""
-    not_yet("inspect")
+def _print_summary(frf, output: Path) -> None:  # noqa: ANN001
+    from rich.table import Table
+
+    q = frf.quality
+    s = q["summary"]
+    out.print(f"wrote {output}: {s['lines']} lines {s['f_min']:g}-{s['f_max']:g} Hz, "
+              f"R = {s['realizations']} realizations x P = {s['periods']} periods, "
+              f"input {frf.input}", markup=False, soft_wrap=True)
+    t = Table(box=None, pad_edge=False)
+    for c in ("output", "median SNR [dB]", "median total/noise [dB]"):
+        t.add_column(c, justify="right" if c != "output" else "left")
+    for name, v in s["outputs"].items():
+        t.add_row(name, f"{v['snr_db']:.1f}", f"{v['total_over_noise_db']:.1f}")
+    out.print(t)
+    for m in q.get("realizations", []):
+        when = f"t = {m['t_start']:.3f} s" if m.get("t_start") is not None \
+            else f"sample {m['start_sample']}"
+        out.print(f"realization {m['realization']}: {m['source']}, {when}, "
+                  f"match {m['match']:.6f}, gain {m['gain']:.4f}", markup=False, soft_wrap=True)
+    for key, label in (("dropped", "dropped (interpolated)"), ("duplicates", "duplicated")):
+        for sig, v in q.get(key, {}).items():
+            out.print(f"{sig}: {v['count']} {label} sample(s)", markup=False, soft_wrap=True)
+    for sig, j in q.get("jitter", {}).items():
+        out.print(f"{sig}: placed by receive time, delay {1e3 * j['min']:.2f}.."
+                  f"{1e3 * j['max']:.2f} ms (mean {1e3 * j['mean']:.2f} ms)", markup=False,
+                  soft_wrap=True)
+
+
+def inspect(
+    log: Path = typer.Argument(..., help="MCAP file, rosbag2 directory or HDF5/.mat file.",
+                               show_default=False),
+    as_json: bool = typer.Option(False, "--json", help="Print as JSON."),
+) -> None:
+    """List topics, message types, counts, rates, duration and field paths of a log."""
+    from cubli_sysid.io.ingest import format_inspection, inspect_log
+
+    info = inspect_log(log)
+    if as_json:
+        out.print_json(json.dumps(info))
+    else:
+        out.print(format_inspection(info), markup=False, soft_wrap=True)

@@ -1,13 +1,22 @@
 """Nonparametric FRF with noise and total (co)variances (paper eqs. 26-30).
 
-This module holds the :class:`FRFData` container; the estimator fills it.
+This module holds the :class:`FRFData` container and the estimator
+:func:`estimate_frf`; :func:`estimate_logs` goes from log files to an FRF file.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from .errors import CubliError
+from .excitation import Design
+
+#: Default outputs of an edge experiment.
+OUTPUTS_DEFAULT = ("theta_h", "omega_h", "omega_w")
 
 
 @dataclass(frozen=True)
@@ -79,11 +88,294 @@ class FRFData:
 
     def output_index(self, name: str) -> int:
         """Row of output ``name`` (raises CubliError listing the outputs)."""
-        from .errors import CubliError
-
         try:
             return self.outputs.index(name)
         except ValueError:
             raise CubliError(
                 f"output {name!r} not in the FRF; it has {', '.join(self.outputs)}"
             ) from None
+
+
+# --------------------------------------------------------------------------- estimator
+
+
+def period_spectra(x: np.ndarray, N: int, lines: np.ndarray, skip: int = 0,
+                   periods: int | None = None) -> np.ndarray:
+    """DFT of each period at the excited lines.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., L)
+        Signal(s) of one realization, sample 0 at the start of a period.
+    N : int
+        Samples per period.
+    lines : ndarray of int, shape (F,)
+        DFT bins.
+    skip : int
+        Leading periods to drop (transient periods).
+    periods : int, optional
+        Periods to use after ``skip`` (default: all complete ones).
+
+    Returns
+    -------
+    ndarray, shape (..., P, F), complex
+        ``X^[p](k) = (2/N) sum_t x[pN + t] exp(-j 2 pi k t / N)``: a sine of amplitude A
+        on bin k has ``|X| = A`` (units of the signal).
+    """
+    x = np.asarray(x, dtype=float)
+    avail = x.shape[-1] // N - skip
+    P = avail if periods is None else int(periods)
+    if P < 1 or P > avail:
+        raise CubliError(f"signal of {x.shape[-1]} samples has {max(avail, 0)} periods after "
+                         f"{skip} transient period(s); {P} needed")
+    seg = x[..., skip * N:(skip + P) * N].reshape(x.shape[:-1] + (P, N))
+    return np.fft.rfft(seg, axis=-1)[..., np.asarray(lines, dtype=np.int64)] * (2.0 / N)
+
+
+def realization_spectra(
+    design: Design,
+    realization: Mapping[str, np.ndarray],
+    signals: Sequence[str],
+    reference: str | None = "r",
+    index: int = 0,
+) -> np.ndarray:
+    """Reference-aligned period spectra of one realization.
+
+    Parameters
+    ----------
+    design : Design
+    realization : mapping of str to 1-D array
+        Signals of one realization, sample 0 = first sample of the first transient period.
+    signals : sequence of str
+        Signals to transform (input first, then outputs, by convention).
+    reference : str or None
+        Name of the logged reference. Its period-mean spectrum ``R^[r](k)`` gives the
+        alignment phase ``exp(-j angle R^[r](k))``. ``None`` (or a reference that was not
+        logged) uses the design's own spectrum of realization ``index``.
+    index : int
+        Realization number in the design (used without a logged reference).
+
+    Returns
+    -------
+    ndarray, shape (P, nz, F), complex
+        ``X^[r,p](k) exp(-j angle R^[r](k))`` for each signal.
+    """
+    N, P, Pt = design.samples_per_period, design.periods, design.transient_periods
+    missing = [s for s in signals if s not in realization]
+    if missing:
+        raise CubliError(f"realization {index}: signal {missing[0]!r} missing "
+                         f"(have {', '.join(realization)})")
+    need = (Pt + P) * N
+    arrs = []
+    for s in signals:
+        x = np.asarray(realization[s], dtype=float)
+        if x.ndim != 1:
+            raise CubliError(f"realization {index}: signal {s!r} is not 1-D")
+        if x.size < need:
+            raise CubliError(
+                f"realization {index}: signal {s!r} has {x.size} samples = "
+                f"{x.size / N:.2f} periods; the design needs {Pt} transient + {P} periods "
+                f"= {need} samples (too few periods)")
+        if not np.all(np.isfinite(x[:need])):
+            bad = int(np.flatnonzero(~np.isfinite(x[:need]))[0])
+            raise CubliError(f"realization {index}: signal {s!r} has a non-finite value at "
+                             f"sample {bad}")
+        arrs.append(x[:need])
+    X = period_spectra(np.stack(arrs), N, design.lines, skip=Pt, periods=P)  # (nz, P, F)
+    if reference is not None and reference in realization:
+        Rk = period_spectra(np.asarray(realization[reference], dtype=float)[:need], N,
+                            design.lines, skip=Pt, periods=P).mean(axis=0)
+    else:
+        Rk = np.fft.rfft(design.r()[index])[design.lines]
+    if np.any(np.abs(Rk) == 0):
+        raise CubliError(f"realization {index}: reference {reference!r} has no power at an "
+                         "excited line; cannot align phases")
+    return np.swapaxes(X, 0, 1) * np.exp(-1j * np.angle(Rk))
+
+
+def _outer(a: np.ndarray) -> np.ndarray:
+    """``a a^H`` over the signal axis: (..., nz, F) -> (..., F, nz, nz)."""
+    a = np.moveaxis(a, -1, -2)  # (..., F, nz)
+    return a[..., :, None] * np.conj(a[..., None, :])
+
+
+def frf_from_spectra(
+    Z: np.ndarray,
+    fs: float,
+    N: int,
+    lines: np.ndarray,
+    outputs: Sequence[str],
+    input: str = "u",
+    quality: dict | None = None,
+) -> FRFData:
+    """Eqs. (26)-(30) from aligned spectra ``Z`` of shape (R, P, 1 + ny, F).
+
+    Row 0 of the signal axis is the input U, rows 1.. are the outputs Y.
+
+    Notes
+    -----
+    With ``X^[r] = mean_p X^[r,p]`` and ``X_R = mean_r X^[r]``:
+
+    * (27) ``C^[r] = sum_p (Z^[r,p] - Z^[r]) (Z^[r,p] - Z^[r])^H / (P (P-1))``
+    * (28) ``C_n = sum_r C^[r] / R^2``
+    * (29) ``C_t = sum_r (Z^[r] - Z_R) (Z^[r] - Z_R)^H / (R (R-1))``
+    * (26) ``G = Y_R / U_R``
+    * (30) ``cov G = M C M^H / |U_R|^2`` with ``M = [-G, I]``: first-order propagation
+      through ``G = Y/U`` including the cross terms; its diagonal is eq. (30).
+    """
+    Z = np.asarray(Z, dtype=complex)
+    R, P, nz, F = Z.shape
+    ny = nz - 1
+    if P < 2:
+        raise CubliError(f"{P} period per realization: the noise variance (27) needs at "
+                         "least 2 periods (too few periods)")
+    Zr = Z.mean(axis=1)  # (R, nz, F)
+    ZR = Zr.mean(axis=0)  # (nz, F)
+    dp = Z - Zr[:, None]
+    C_r = np.einsum("rpaf,rpbf->rfab", dp, np.conj(dp)) / (P * (P - 1))  # (R, F, nz, nz)
+    C_n = C_r.sum(axis=0) / R**2
+    if R >= 2:
+        dr = Zr - ZR
+        C_t = np.einsum("raf,rbf->fab", dr, np.conj(dr)) / (R * (R - 1))
+    else:
+        C_t = np.full((F, nz, nz), np.nan + 0j)
+    U_R, Y_R = ZR[0], ZR[1:]
+    if np.any(U_R == 0):
+        raise CubliError(f"input {input!r} has no power at an excited line")
+    G = Y_R / U_R
+    M = np.concatenate([-G.T[:, :, None], np.broadcast_to(np.eye(ny), (F, ny, ny))], axis=2)
+    scale = 1.0 / np.abs(U_R) ** 2
+
+    def prop(C: np.ndarray) -> np.ndarray:
+        return np.einsum("fia,fab,fjb->fij", M, C, np.conj(M)) * scale[:, None, None]
+
+    cov_n, cov_t = prop(C_n), prop(C_t)
+    var_n = np.real(np.diagonal(cov_n, axis1=1, axis2=2)).T.copy()
+    var_t = np.real(np.diagonal(cov_t, axis1=1, axis2=2)).T.copy()
+    lines = np.asarray(lines, dtype=np.int64)
+    return FRFData(
+        fs=float(fs), samples_per_period=int(N), realizations=int(R), periods=int(P),
+        outputs=tuple(outputs), lines=lines, f=lines * (fs / N), G=G, var_total=var_t,
+        var_noise=var_n, cov_total=cov_t, cov_noise=cov_n, U_R=U_R, Y_R=Y_R,
+        G_realizations=Zr[:, 1:] / Zr[:, :1], input=input, quality=dict(quality or {}),
+    )
+
+
+def estimate_frf(
+    design: Design,
+    realizations: Sequence[Mapping[str, np.ndarray]],
+    outputs: Sequence[str] = OUTPUTS_DEFAULT,
+    input: str = "u",
+    reference: str | None = "r",
+    quality: dict | None = None,
+    indices: Sequence[int] | None = None,
+) -> FRFData:
+    """Nonparametric FRF ``input -> outputs`` with noise and total (co)variances.
+
+    Parameters
+    ----------
+    design : Design
+        The multisine design (N, P, transient periods, lines).
+    realizations : sequence of mapping str -> 1-D array
+        One mapping per realization, sample 0 = first sample of its first transient
+        period (exactly :attr:`cubli_sysid.io.hdf5.Experiment.realizations`). Arrays may
+        be longer than the design's ``(transient + P) N`` samples; the rest is ignored.
+    outputs : sequence of str
+        Output signal names (rows of G).
+    input : str
+        Input signal name (the denominator, ``u`` [A]).
+    reference : str or None
+        Logged reference used for phase alignment (see :func:`realization_spectra`).
+    quality : dict, optional
+        Data-quality facts copied into the result.
+    indices : sequence of int, optional
+        Design realization of each entry (for alignment without a logged reference);
+        default ``0, 1, ...``.
+
+    Returns
+    -------
+    FRFData
+        G, var_total, var_noise, cov_total, cov_noise, U_R, Y_R and per-realization FRFs.
+        The quality dict gains ``per_line_snr_db`` summaries (see :func:`frf_summary`).
+
+    Notes
+    -----
+    Realizations are transformed one at a time (a log can be streamed realization by
+    realization); everything else is vectorised over periods, signals and lines.
+    """
+    outputs = tuple(outputs)
+    if not outputs:
+        raise CubliError("no outputs given")
+    if input in outputs:
+        raise CubliError(f"input {input!r} is also listed as an output")
+    if len(realizations) == 0:
+        raise CubliError("no realizations to estimate from")
+    idx = list(range(len(realizations))) if indices is None else list(indices)
+    signals = (input, *outputs)
+    Z = np.stack([realization_spectra(design, rz, signals, reference, i)
+                  for rz, i in zip(realizations, idx, strict=True)])
+    return frf_from_spectra(Z, design.fs, design.samples_per_period, design.lines, outputs,
+                            input=input, quality=quality)
+
+
+def frf_summary(frf: FRFData) -> dict:
+    """Medians over the lines, per output: SNR ``|G|^2/var_total`` and total over noise [dB].
+
+    Returns
+    -------
+    dict
+        ``{"lines": F, "f_min": ..., "f_max": ..., "outputs": {name: {"snr_db": ...,
+        "total_over_noise_db": ...}}}``.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ton = 10 * np.log10(frf.var_total / frf.var_noise)
+        snr_n = 10 * np.log10(np.abs(frf.G) ** 2 / frf.var_noise)
+    snr = frf.snr_db
+    outs = {}
+    for i, name in enumerate(frf.outputs):
+        outs[name] = {
+            "snr_db": float(np.nanmedian(snr[i])),
+            "snr_noise_db": float(np.nanmedian(snr_n[i])),
+            "total_over_noise_db": float(np.nanmedian(ton[i])),
+        }
+    return {"lines": int(frf.lines.size), "f_min": float(frf.f.min()),
+            "f_max": float(frf.f.max()), "realizations": frf.realizations,
+            "periods": frf.periods, "outputs": outs}
+
+
+def estimate_logs(
+    paths: Sequence[str | Path] | str | Path,
+    output: str | Path | None = None,
+    design: Design | str | Path | None = None,
+    channels: str | Path | None = None,
+    input: str = "u",
+    outputs: Sequence[str] | None = None,
+    reference: str = "r",
+    max_dropped: int = 0,
+    force: bool = False,
+) -> FRFData:
+    """Logs -> FRF (and FRF file): :func:`cubli_sysid.io.ingest.load_experiment` then
+    :func:`estimate_frf`, then :func:`cubli_sysid.io.hdf5.write_frf` if ``output`` is given.
+
+    The output is checked before any work (it must not exist without ``force`` and may not
+    be one of the logs). The returned FRF's ``quality`` holds the ingest facts and the
+    :func:`frf_summary`.
+    """
+    from .io.files import check_output_path
+    from .io.hdf5 import write_frf
+    from .io.ingest import load_experiment
+
+    plist = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+    inputs = plist + [Path(x) for x in (design, channels) if isinstance(x, (str, Path))]
+    if output is not None:
+        check_output_path(output, force=force, inputs=inputs)
+    outs = tuple(outputs) if outputs is not None else OUTPUTS_DEFAULT
+    exp = load_experiment(plist, design=design, channels=channels, input=input, outputs=outs,
+                          reference=reference, max_dropped=max_dropped)
+    quality = dict(exp.metadata.get("quality", {}))
+    frf = estimate_frf(exp.design, exp.realizations, outputs=outs, input=input,
+                       reference=reference, quality=quality)
+    frf.quality["summary"] = frf_summary(frf)
+    if output is not None:
+        write_frf(output, frf, force=force, design=exp.design, inputs=inputs)
+    return frf

@@ -1,0 +1,735 @@
+"""Closed-loop simulator of the Cubli balancing on an edge, logging like the real robot.
+
+The plant is the nonlinear edge model of :func:`cubli_sysid.models.rhs` (``sin theta_h``,
+wheel viscous and Coulomb friction) with the *true* parameters; it is integrated between
+the sample instants by the classical fourth-order Runge-Kutta method with a fixed number
+of sub-steps per sample (the input is piecewise constant, and every sub-step boundary
+falls on an input switch, so the method keeps its full order). A discrete controller
+runs at ``fs`` (paper Fig. 7)::
+
+    y_k = x(t_k) + n_o[k]                   measured outputs (noise, optional quantisation)
+    u_k = sat(r_k - K y_k, i_max)           logged current command [A]
+    i(t) = u_k + n_i[k]                     applied current over [t_k, t_k+1), delayed by tau
+
+``K`` is the nominal LQR of :func:`cubli_sysid.models.lqr_edge` designed from the
+*controller* parameters, so plant/controller mismatch can be simulated. Every realization
+is an independent run from rest near upright: an idle lead-in (``r = 0``, balancing), the
+design's transient periods, its ``P`` periods, and an idle tail. All realizations run at
+once (vectorised over realizations); the only Python loop is over samples.
+
+Noise defaults and their sources are documented in ``docs/simulator.md``. All random
+choices come from ``numpy.random.default_rng`` streams spawned from one seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .errors import CubliError
+from .excitation import Design
+from .models import NOMINAL, EdgeParams, linearize, lqr_edge
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .io.hdf5 import Experiment
+
+#: Default wheel Coulomb friction torque [N m] (24 mA of motor current; with the default
+#: noise the nonlinear variance of G2 shows about 5 dB above the noise at low lines, as in
+#: paper Fig. 8; see docs/simulator.md).
+DEFAULT_COULOMB = 6.0e-4
+#: Default speed over which the Coulomb friction is smoothed, ``C_c tanh(omega_w / eps)``
+#: [rad/s].
+DEFAULT_FRICTION_EPS = 0.5
+#: Default std of the process noise on the applied current [A].
+DEFAULT_INPUT_NOISE = 0.02
+#: Default std of the gyro (housing rate) noise [rad/s].
+DEFAULT_GYRO_NOISE = 1.0e-3
+#: Default std of the tilt estimate noise [rad].
+DEFAULT_TILT_NOISE = 2.0e-4
+#: Default std of the wheel speed estimate noise [rad/s].
+DEFAULT_WHEEL_NOISE = 0.05
+#: Default absolute start time of a simulated log [ns since the Unix epoch]
+#: (2026-01-01T00:00:00Z; fixed, so that the same seed gives the same bytes).
+DEFAULT_START_TIME_NS = 1_767_225_600 * 10**9
+
+#: Signals of a simulated log, in the order they are stored.
+SIGNALS: tuple[str, ...] = ("r", "u", "theta_h", "omega_h", "omega_w")
+#: Topics of the ROS 2 log, in the order of :attr:`SimResult.receive_delay_ns`'s last axis.
+TOPICS: tuple[str, ...] = ("/cubli/imu", "/cubli/wheel", "/cubli/tilt", "/cubli/excitation")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Options of :func:`simulate_edge` (SI units).
+
+    Attributes
+    ----------
+    coulomb : float or None
+        Wheel Coulomb friction torque [N m] of the simulated plant; ``None`` takes
+        ``params.C_c``.
+    friction_eps : float
+        Wheel speed [rad/s] over which ``sign(omega_w)`` is smoothed to
+        ``tanh(omega_w / friction_eps)``.
+    input_noise : float
+        Std of the white process noise added to the applied motor current [A]
+        (the logged ``u`` is the command, without it).
+    gyro_noise : float
+        Std of the white noise of the logged housing rate ``omega_h`` [rad/s].
+    tilt_noise : float
+        Std of the white noise of the logged tilt ``theta_h`` [rad].
+    wheel_noise : float
+        Std of the white noise of the logged wheel rate ``omega_w`` [rad/s].
+    quantization : float
+        Resolution of the wheel speed estimate [rad/s] (0: none); applied after the
+        noise, before the controller sees it.
+    delay : float or None
+        Input (transport) delay of the plant [s], any value >= 0; ``None`` takes
+        ``params.tau``.
+    initial_tilt : float
+        Std of the random initial tilt [rad] (rates start at zero).
+    fall_limit : float
+        ``|theta_h|`` beyond which the Cubli has fallen [rad] (default pi/4: a face of
+        the cube touches the ground).
+    substeps : int
+        Runge-Kutta sub-steps per sample (at least; raised automatically when the
+        smoothed Coulomb friction makes the equations stiff).
+    idle_before, idle_after : float
+        Idle balancing (``r = 0``) logged before and after each realization [s].
+    start_time_ns : int
+        Absolute time of the first logged sample [ns since the Unix epoch].
+    receive_delay, receive_jitter : float
+        Log time of a message = sample instant + ``receive_delay`` + uniform random
+        ``[0, receive_jitter)`` [s]; the sum must stay below one sample period.
+    """
+
+    coulomb: float | None = DEFAULT_COULOMB
+    friction_eps: float = DEFAULT_FRICTION_EPS
+    input_noise: float = DEFAULT_INPUT_NOISE
+    gyro_noise: float = DEFAULT_GYRO_NOISE
+    tilt_noise: float = DEFAULT_TILT_NOISE
+    wheel_noise: float = DEFAULT_WHEEL_NOISE
+    quantization: float = 0.0
+    delay: float | None = None
+    initial_tilt: float = 1.0e-3
+    fall_limit: float = math.pi / 4
+    substeps: int = 2
+    idle_before: float = 1.0
+    idle_after: float = 1.0
+    start_time_ns: int = DEFAULT_START_TIME_NS
+    receive_delay: float = 1.0e-3
+    receive_jitter: float = 1.0e-3
+
+    def __post_init__(self) -> None:
+        nonneg = ("friction_eps", "input_noise", "gyro_noise", "tilt_noise", "wheel_noise",
+                  "quantization", "initial_tilt", "idle_before", "idle_after",
+                  "receive_delay", "receive_jitter")
+        for name in nonneg + ("fall_limit",):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise CubliError(f"simulation setting {name} must be a number, got {v!r}")
+            v = float(v)
+            if not math.isfinite(v) or v < 0:
+                raise CubliError(f"simulation setting {name} must be finite and >= 0, got {v}")
+            object.__setattr__(self, name, v)
+        for name in ("coulomb", "delay"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise CubliError(f"simulation setting {name} must be a number, got {v!r}")
+            v = float(v)
+            if not math.isfinite(v) or v < 0:
+                raise CubliError(f"simulation setting {name} must be finite and >= 0, got {v}")
+            object.__setattr__(self, name, v)
+        if self.friction_eps <= 0:
+            raise CubliError(f"simulation setting friction_eps must be > 0 rad/s, got "
+                             f"{self.friction_eps}")
+        if self.fall_limit <= 0:
+            raise CubliError(f"simulation setting fall_limit must be > 0 rad, got "
+                             f"{self.fall_limit}")
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) \
+                or self.substeps < 1:
+            raise CubliError(f"simulation setting substeps must be an integer >= 1, got "
+                             f"{self.substeps!r}")
+        object.__setattr__(self, "substeps", int(self.substeps))
+        if isinstance(self.start_time_ns, bool) or not isinstance(
+                self.start_time_ns, (int, np.integer)) or self.start_time_ns < 0:
+            raise CubliError("simulation setting start_time_ns must be an integer >= 0")
+        object.__setattr__(self, "start_time_ns", int(self.start_time_ns))
+
+    def without_noise(self) -> SimSettings:
+        """A copy with every random element (noises, initial tilt, log jitter) set to zero."""
+        return dataclasses.replace(self, input_noise=0.0, gyro_noise=0.0, tilt_noise=0.0,
+                                   wheel_noise=0.0, initial_tilt=0.0, receive_jitter=0.0)
+
+    def as_dict(self) -> dict:
+        """Settings as a plain dict (for metadata)."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """A simulated edge experiment, with everything a logger would record.
+
+    Attributes
+    ----------
+    experiment : Experiment
+        The experiment of the HDF5 layout: realization ``i`` holds the samples of
+        ``blocks[i]`` from its first transient sample (``lead``) for
+        ``design.samples_per_realization`` samples.
+    blocks : tuple of dict
+        Full log of each realization's block: idle lead-in, realization, idle tail;
+        ``blocks[i][signal]`` 1-D arrays (signals :data:`SIGNALS`) of equal length.
+    lead, tail : int
+        Idle samples before the first transient sample / after the last period.
+    block_offsets : ndarray of int, shape (R,)
+        Index of each block's first sample counted from the first sample of the log
+        (blocks are back to back).
+    start_time_ns : int
+        Absolute time of the log's first sample [ns since the Unix epoch].
+    receive_delay_ns : ndarray of int64, shape (R, n_block, len(TOPICS))
+        Log time minus sample instant of each message [ns].
+    states : ndarray, shape (R, n_block, 3)
+        True plant state at each sample instant (before measurement noise).
+    applied : ndarray, shape (R, n_block)
+        Applied motor current ``u_k + n_i[k]`` [A] (it acts ``tau`` later).
+    plant : EdgeParams
+        The true plant (with the friction and delay actually simulated).
+    controller : EdgeParams
+        Parameters the LQR was designed from.
+    K : ndarray, shape (3,)
+        Feedback gain (``u = r - K y``).
+    substeps : int
+        Runge-Kutta sub-steps per sample actually used.
+    seed : int
+    settings : SimSettings
+    """
+
+    experiment: Experiment
+    blocks: tuple
+    lead: int
+    tail: int
+    block_offsets: np.ndarray
+    start_time_ns: int
+    receive_delay_ns: np.ndarray
+    states: np.ndarray
+    applied: np.ndarray
+    plant: EdgeParams
+    controller: EdgeParams
+    K: np.ndarray
+    substeps: int
+    seed: int
+    settings: SimSettings = field(default_factory=SimSettings)
+
+    @property
+    def fs(self) -> float:
+        """Sample rate [Hz]."""
+        return self.experiment.fs
+
+    @property
+    def n_block(self) -> int:
+        """Samples in one realization's block (idle lead-in, realization, idle tail)."""
+        return int(self.states.shape[1])
+
+    def stamps_ns(self, realization: int) -> np.ndarray:
+        """Absolute sample instants of one block [ns since the Unix epoch], int64."""
+        n = self.block_offsets[realization] + np.arange(self.n_block, dtype=np.int64)
+        return _stamps_ns(self.start_time_ns, n, self.fs)
+
+    @property
+    def realization_start_ns(self) -> np.ndarray:
+        """Absolute time of each realization's first transient sample [ns]."""
+        return np.array([self.stamps_ns(i)[self.lead] for i in range(len(self.blocks))],
+                        dtype=np.int64)
+
+    def summary(self) -> dict:
+        """Numbers the command prints: duration, peaks, saturation count."""
+        u = np.concatenate([b["u"] for b in self.blocks])
+        i_max = self.plant.i_max
+        real = slice(self.lead, self.lead + self.experiment.design.samples_per_realization)
+        return {
+            "realizations": len(self.blocks),
+            "samples_per_realization": self.experiment.design.samples_per_realization,
+            "duration_s": len(self.blocks) * self.n_block / self.fs,
+            "excitation_duration_s": self.experiment.design.duration,
+            "max_abs_theta_h": float(np.max(np.abs(self.states[:, :, 0]))),
+            "max_abs_theta_h_excited": float(np.max(np.abs(self.states[:, real, 0]))),
+            "max_abs_u": float(np.max(np.abs(u))),
+            "saturated_samples": int(np.sum(np.abs(u) >= i_max * (1 - 1e-12))),
+            "max_abs_omega_w": float(np.max(np.abs(self.states[:, :, 2]))),
+            "substeps": self.substeps,
+        }
+
+
+# --------------------------------------------------------------------------- dynamics
+
+
+@dataclass(frozen=True)
+class _Plant:
+    """The edge dynamics written as ``A x + B i + c1 (sin th - th) + c2 tanh(w / eps)``.
+
+    This is :func:`cubli_sysid.models.rhs` split into its linearisation at upright and
+    the two scalar nonlinearities (the tests check the two agree to rounding).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    c1: np.ndarray
+    c2: np.ndarray
+    inv_eps: float
+
+    @classmethod
+    def from_params(cls, params: EdgeParams, friction_eps: float) -> _Plant:
+        A, B = linearize(params)
+        a, w = 1.0 / params.Theta_hat, 1.0 / params.Theta_w
+        c1 = params.mgl * np.array([0.0, a, -a])
+        c2 = params.C_c * np.array([0.0, a, -(a + w)])
+        return cls(A, B, c1, c2, 1.0 / friction_eps)
+
+    @property
+    def friction(self) -> bool:
+        """True when the Coulomb friction is non-zero."""
+        return bool(self.c2[1] != 0.0)
+
+    def f(self, X: np.ndarray, current: np.ndarray) -> np.ndarray:
+        """``dx/dt`` for states ``X`` of shape (3, n) and applied currents (n,)."""
+        X = np.asarray(X, dtype=float)
+        th = X[0]
+        F = self.A @ X + self.B[:, None] * current
+        F += self.c1[:, None] * (np.sin(th) - th)
+        F += self.c2[:, None] * np.tanh(X[2] * self.inv_eps)
+        return F
+
+    def stiffness(self) -> float:
+        """Largest |eigenvalue| [1/s] of the linear part and of the friction slope."""
+        lam = float(np.max(np.abs(np.linalg.eigvals(self.A))))
+        return max(lam, abs(self.c2[2]) * self.inv_eps)
+
+
+class _RK4:
+    """Classical RK4 for ``n`` edge states at once, on preallocated buffers.
+
+    The state lives in rows 0-2 of a (5, n) buffer whose rows 3 and 4 hold
+    ``sin(theta_h)`` and ``tanh(omega_w / eps)``, so that one product with
+    ``[A - c1 e_0^T | c1 | c2]`` gives the derivative (the linear ``theta_h`` term of
+    ``A`` is replaced by the exact ``sin``).
+    """
+
+    def __init__(self, plant: _Plant, n: int) -> None:
+        A0 = plant.A.copy()
+        A0[:, 0] -= plant.c1
+        self.M = np.hstack([A0, plant.c1[:, None], plant.c2[:, None]])
+        self.B = plant.B[:, None].copy()
+        self.inv_eps = plant.inv_eps
+        self.friction = plant.friction
+        self.Z = np.zeros((5, n))       # current state (rows 0-2)
+        self.S = np.zeros((5, n))       # stage state
+        self.X = self.Z[:3]
+        self.K = np.empty((4, 3, n))    # the four stage derivatives
+        self.K_flat = self.K.reshape(4, 3 * n)
+        self._coef: dict[float, np.ndarray] = {}
+
+    def _f(self, Z: np.ndarray, out: np.ndarray, Bi: np.ndarray) -> None:
+        np.sin(Z[0], out=Z[3])
+        if self.friction:
+            t = Z[4]
+            np.multiply(Z[2], self.inv_eps, out=t)
+            np.tanh(t, out=t)
+        np.matmul(self.M, Z, out=out)
+        out += Bi
+
+    def step(self, Bi: np.ndarray, h: float) -> None:
+        """Advance the state in place by ``h`` [s] under the input term ``Bi = B i``."""
+        Z, S, X, K = self.Z, self.S, self.X, self.K
+        SX = S[:3]
+        coef = self._coef.get(h)
+        if coef is None:
+            coef = self._coef[h] = np.array([h / 6.0, h / 3.0, h / 3.0, h / 6.0])
+        self._f(Z, K[0], Bi)
+        np.multiply(K[0], 0.5 * h, out=SX)
+        SX += X
+        self._f(S, K[1], Bi)
+        np.multiply(K[1], 0.5 * h, out=SX)
+        SX += X
+        self._f(S, K[2], Bi)
+        np.multiply(K[2], h, out=SX)
+        SX += X
+        self._f(S, K[3], Bi)
+        X += (coef @ self.K_flat).reshape(X.shape)
+
+
+def _rk4_substeps(plant: _Plant, T: float, tau_f: float, minimum: int) -> list[tuple[float, int]]:
+    """Sub-step schedule of one sample: ``(h, 0)`` steps use the previous input."""
+    # RK4 is stable for h |lambda| < 2.78 on the real axis; keep h |lambda| <= 0.5.
+    m = max(minimum, int(math.ceil(T * plant.stiffness() / 0.5)))
+    if tau_f == 0.0:
+        return [(T / m, 1)] * m
+    m1 = max(1, int(math.ceil(m * tau_f / T)))
+    m2 = max(1, int(math.ceil(m * (T - tau_f) / T)))
+    return [(tau_f / m1, 0)] * m1 + [((T - tau_f) / m2, 1)] * m2
+
+
+def integrate_piecewise_constant(
+    params: EdgeParams,
+    x0: np.ndarray,
+    current: np.ndarray,
+    fs: float,
+    tau: float = 0.0,
+    friction_eps: float = DEFAULT_FRICTION_EPS,
+    substeps: int = 2,
+) -> np.ndarray:
+    """Integrate the nonlinear edge dynamics under a held (zero-order-hold) current.
+
+    The same integrator as :func:`simulate_edge`, open loop: ``current[k]`` is the
+    applied current over ``[k T + tau, (k+1) T + tau)`` (zero before ``tau``).
+
+    Parameters
+    ----------
+    params : EdgeParams
+        Plant (its ``C_c`` is used; its ``tau`` is not, see ``tau``).
+    x0 : ndarray, shape (3,) or (3, n)
+        Initial state(s) ``(theta_h [rad], omega_h [rad/s], omega_w [rad/s])``.
+    current : ndarray, shape (K,) or (K, n)
+        Held current of each sample [A].
+    fs : float
+        Sample rate [Hz].
+    tau : float
+        Input delay [s].
+    friction_eps : float
+        Coulomb friction smoothing speed [rad/s].
+    substeps : int
+        Minimum Runge-Kutta sub-steps per sample.
+
+    Returns
+    -------
+    ndarray, shape (K + 1, 3) or (K + 1, 3, n)
+        The state at ``t = 0, T, ..., K T``.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    cur = np.asarray(current, dtype=float)
+    single = x0.ndim == 1
+    X = x0[:, None] if single else x0.copy()
+    cur = cur[:, None] if cur.ndim == 1 else cur
+    T = 1.0 / fs
+    d, tau_f = _split(tau, T)
+    plant = _Plant.from_params(params, friction_eps)
+    sched = _rk4_substeps(plant, T, tau_f, substeps)
+    n = cur.shape[0]
+    app = np.zeros((n + d + 1, X.shape[1]))
+    app[d + 1:] = cur
+    out = np.empty((n + 1,) + X.shape)
+    out[0] = X
+    rk = _RK4(plant, X.shape[1])
+    rk.X[...] = X
+    for k in range(n):
+        Bi = (rk.B * app[k], rk.B * app[k + 1])
+        for h, which in sched:
+            rk.step(Bi[which], h)
+        out[k + 1] = rk.X
+    return out[:, :, 0] if single else out
+
+
+def _stamps_ns(start_ns: int, n: np.ndarray, fs: float) -> np.ndarray:
+    """Absolute instants [ns] of samples ``n`` (int array) of a log starting at ``start_ns``."""
+    return start_ns + np.round(np.asarray(n, dtype=np.int64) * (1e9 / fs)).astype(np.int64)
+
+
+def _split(tau: float, T: float) -> tuple[int, float]:
+    d = int(math.floor(tau / T + 1e-12))
+    tau_f = tau - d * T
+    if tau_f < 1e-12 * T:
+        tau_f = 0.0
+    return d, tau_f
+
+
+# --------------------------------------------------------------------------- simulator
+
+
+def plant_params(params: EdgeParams, settings: SimSettings) -> EdgeParams:
+    """The true plant of a simulation: ``params`` with the settings' friction and delay."""
+    changes = {}
+    if settings.coulomb is not None:
+        changes["C_c"] = settings.coulomb
+    if settings.delay is not None:
+        changes["tau"] = settings.delay
+    return params.replace(**changes) if changes else params
+
+
+def simulate_edge(
+    design: Design,
+    params: EdgeParams = NOMINAL,
+    controller_params: EdgeParams | None = None,
+    settings: SimSettings | None = None,
+    seed: int = 0,
+) -> SimResult:
+    """Simulate the closed-loop edge experiment of a multisine design.
+
+    Parameters
+    ----------
+    design : Design
+        The excitation (its ``fs`` is the controller and logging rate).
+    params : EdgeParams
+        True plant parameters (default nominal). Its friction ``C_c`` and delay ``tau``
+        are replaced by ``settings.coulomb`` / ``settings.delay`` unless those are None.
+    controller_params : EdgeParams, optional
+        Parameters the LQR gain is designed from (default nominal).
+    settings : SimSettings, optional
+        Noise, friction, integration and logging options (default :class:`SimSettings`).
+    seed : int
+        Seed of every random choice; the same seed gives the same data.
+
+    Returns
+    -------
+    SimResult
+
+    Raises
+    ------
+    CubliError
+        The Cubli falls (``|theta_h| > settings.fall_limit``): the message names the
+        realization and the time.
+    """
+    from . import __version__
+    from .io.hdf5 import SIGNAL_UNITS, Experiment
+
+    settings = SimSettings() if settings is None else settings
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise CubliError(f"seed must be an integer >= 0, got {seed!r}")
+    seed = int(seed)
+    controller_params = NOMINAL if controller_params is None else controller_params
+    plant_p = plant_params(params, settings)
+    fs = design.fs
+    T = 1.0 / fs
+    if settings.receive_delay + settings.receive_jitter >= T:
+        raise CubliError(
+            f"receive delay + jitter ({settings.receive_delay + settings.receive_jitter} s) "
+            f"must be below one sample period ({T} s)"
+        )
+    K = np.asarray(lqr_edge(controller_params, fs).K, dtype=float)
+    R = design.realizations
+    n_real = design.samples_per_realization
+    lead = int(round(settings.idle_before * fs))
+    tail = int(round(settings.idle_after * fs))
+    n = lead + n_real + tail
+
+    # reference of each block (R, n): zero in the idle parts
+    ref = np.zeros((n, R))
+    ref[lead:lead + n_real] = np.tile(design.r(), (1, design.periods
+                                                   + design.transient_periods)).T
+
+    # random streams: initial state, process noise, measurement noise, log jitter
+    ss = np.random.SeedSequence(seed)
+    g_init, g_proc, g_meas, g_log = (np.random.default_rng(s) for s in ss.spawn(4))
+    w_proc = settings.input_noise * g_proc.standard_normal((n, R))
+    sig = np.array([settings.tilt_noise, settings.gyro_noise, settings.wheel_noise])
+    v_meas = sig[None, :, None] * g_meas.standard_normal((n, 3, R))
+    jitter = g_log.random((R, n, len(TOPICS)))
+    delay_ns = np.round((settings.receive_delay + settings.receive_jitter * jitter) * 1e9)
+
+    plant = _Plant.from_params(plant_p, settings.friction_eps)
+    d, tau_f = _split(plant_p.tau, T)
+    sched = _rk4_substeps(plant, T, tau_f, settings.substeps)
+    early = any(which == 0 for _, which in sched)
+    rk = _RK4(plant, R)
+    rk.X[0] = settings.initial_tilt * g_init.standard_normal(R)
+    X, Bcol, step = rk.X, rk.B, rk.step
+    i_max = plant_p.i_max
+    q = settings.quantization
+    limit = settings.fall_limit
+
+    states = np.empty((n, 3, R))
+    meas = np.empty((n, 3, R))
+    ucmd = np.empty((n, R))
+    app = np.zeros((n + d + 1, R))  # app[j + d + 1] = applied current of sample j
+    Bi = [np.zeros((3, R)), np.zeros((3, R))]
+    check_every = 50
+    for k in range(n):
+        states[k] = X
+        Y = meas[k]
+        np.add(X, v_meas[k], out=Y)
+        if q > 0.0:
+            Y[2] = np.round(Y[2] / q) * q
+        u = ucmd[k]
+        np.subtract(ref[k], K @ Y, out=u)
+        np.maximum(u, -i_max, out=u)
+        np.minimum(u, i_max, out=u)
+        np.add(u, w_proc[k], out=app[k + d + 1])
+        np.multiply(Bcol, app[k + 1], out=Bi[1])
+        if early:
+            np.multiply(Bcol, app[k], out=Bi[0])
+        for h, which in sched:
+            step(Bi[which], h)
+        if (k + 1) % check_every == 0 or k == n - 1:
+            lo = max(0, k + 1 - check_every)
+            _check_fall(states[lo:k + 1, 0], X, lo, lead, fs, limit)
+
+    blocks = []
+    for i in range(R):
+        blocks.append({
+            "r": ref[:, i].copy(),
+            "u": ucmd[:, i].copy(),
+            "theta_h": meas[:, 0, i].copy(),
+            "omega_h": meas[:, 1, i].copy(),
+            "omega_w": meas[:, 2, i].copy(),
+        })
+    reals = [{s: b[s][lead:lead + n_real].copy() for s in SIGNALS} for b in blocks]
+    block_offsets = np.arange(R, dtype=np.int64) * n
+    start_ns = settings.start_time_ns
+    real_start_ns = _stamps_ns(start_ns, block_offsets + lead, fs).tolist()
+    metadata = {
+        "source": "cubli-sysid simulate",
+        "tool_version": __version__,
+        "seed": seed,
+        "settings": settings.as_dict(),
+        "true_params": plant_p.as_dict(),
+        "controller_params": controller_params.as_dict(),
+        "K": K.tolist(),
+        "integrator": (f"classical RK4, {len(sched)} sub-steps per sample, input held "
+                       "(zero-order hold) and delayed by tau"),
+        "idle_before_samples": lead,
+        "idle_after_samples": tail,
+        "realization_start_ns": real_start_ns,
+    }
+    exp = Experiment(design=design, realizations=reals, fs=fs, units=dict(SIGNAL_UNITS),
+                     metadata=metadata)
+    return SimResult(
+        experiment=exp,
+        blocks=tuple(blocks),
+        lead=lead,
+        tail=tail,
+        block_offsets=block_offsets,
+        start_time_ns=start_ns,
+        receive_delay_ns=delay_ns.astype(np.int64),
+        states=np.ascontiguousarray(states.transpose(2, 0, 1)),
+        applied=np.ascontiguousarray(app[d + 1:].T),
+        plant=plant_p,
+        controller=controller_params,
+        K=K,
+        substeps=len(sched),
+        seed=seed,
+        settings=settings,
+    )
+
+
+def _check_fall(theta: np.ndarray, X_next: np.ndarray, first: int, lead: int, fs: float,
+                limit: float) -> None:
+    """Raise if ``|theta|`` (samples ``first...``, shape (m, R)) exceeds the fall limit."""
+    bad = ~(np.abs(theta) <= limit)  # catches NaN too
+    if not bad.any() and np.all(np.isfinite(X_next)) and np.all(np.abs(X_next[0]) <= limit):
+        return
+    if bad.any():
+        k_rel, r = np.unravel_index(np.argmax(bad.reshape(-1)), bad.shape)
+        k = first + int(k_rel)
+        value = float(theta[k_rel, r])
+    else:
+        k = first + theta.shape[0]
+        r = int(np.argmax(~(np.abs(X_next[0]) <= limit)))
+        value = float(X_next[0, r])
+    t = (k - lead) / fs
+    where = (f"{t:.2f} s after the start of its excitation" if t >= 0
+             else f"{-t:.2f} s before the start of its excitation (idle lead-in)")
+    raise CubliError(
+        f"realization {int(r)}: the Cubli fell, |theta_h| = {abs(value):.3g} rad exceeds "
+        f"the limit {limit:.3g} rad at {where} (sample {k - lead}); lower the excitation "
+        "or check the plant and controller parameters"
+    )
+
+
+# --------------------------------------------------------------------------- files
+
+
+def output_format(path: str | Path) -> str:
+    """``"hdf5"`` or ``"mcap"`` from an output file name (anything else: CubliError)."""
+    suffix = Path(path).suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        return "hdf5"
+    if suffix == ".mcap":
+        return "mcap"
+    raise CubliError(
+        f"output {path}: unknown format {suffix or '(no extension)'!r}; "
+        "use .h5 / .hdf5 (experiment HDF5) or .mcap (ROS 2 log)"
+    )
+
+
+def write_sim_result(path: str | Path, result: SimResult, force: bool = False,
+                     inputs: tuple = ()) -> Path:
+    """Write a simulation as experiment HDF5 or ROS 2 MCAP, by the file extension."""
+    fmt = output_format(path)
+    if fmt == "hdf5":
+        from .io.hdf5 import write_experiment
+
+        return write_experiment(path, result.experiment, force=force, inputs=inputs)
+    from .io.mcap_ros2 import write_ros2_mcap
+
+    return write_ros2_mcap(path, result, force=force, inputs=inputs)
+
+
+def simulate_files(
+    design_path: str | Path,
+    output: str | Path,
+    params_path: str | Path | None = None,
+    controller_params_path: str | Path | None = None,
+    seed: int = 0,
+    coulomb: float | None = None,
+    input_noise: float | None = None,
+    gyro_noise: float | None = None,
+    tilt_noise: float | None = None,
+    wheel_noise: float | None = None,
+    quantization: float | None = None,
+    delay: float | None = None,
+    no_noise: bool = False,
+    no_friction: bool = False,
+    force: bool = False,
+) -> SimResult:
+    """``cubli-sysid simulate``: read the design (and parameter files), simulate, write.
+
+    Options left at ``None`` take the defaults of :class:`SimSettings`, except the
+    Coulomb friction, which is the parameter file's ``C_c`` when ``--params`` gives a
+    non-zero one, and the delay, which is the parameter file's ``tau``. ``no_noise``
+    zeroes every noise and the initial tilt; ``no_friction`` the Coulomb friction.
+    The output must not exist (unless ``force``) and must not be an input; it is
+    checked before the simulation runs.
+    """
+    from .io.files import check_output_path
+    from .io.hdf5 import read_design
+    from .models import read_params
+
+    output_format(output)
+    inputs = [p for p in (design_path, params_path, controller_params_path) if p is not None]
+    check_output_path(output, force=force, inputs=inputs)
+    if no_noise:
+        for name, v in (("--input-noise", input_noise), ("--gyro-noise", gyro_noise),
+                        ("--tilt-noise", tilt_noise), ("--wheel-noise", wheel_noise)):
+            if v:
+                raise CubliError(f"{name} contradicts --no-noise")
+    if no_friction and coulomb:
+        raise CubliError("--coulomb contradicts --no-friction")
+    design = read_design(design_path)
+    params = read_params(params_path) if params_path is not None else NOMINAL
+    ctrl = read_params(controller_params_path) if controller_params_path is not None else NOMINAL
+    changes: dict = {}
+    for name, v in (("input_noise", input_noise), ("gyro_noise", gyro_noise),
+                    ("tilt_noise", tilt_noise), ("wheel_noise", wheel_noise),
+                    ("quantization", quantization), ("delay", delay)):
+        if v is not None:
+            changes[name] = v
+    if no_friction:
+        changes["coulomb"] = 0.0
+    elif coulomb is not None:
+        changes["coulomb"] = coulomb
+    elif params_path is not None and params.C_c > 0:
+        changes["coulomb"] = None
+    try:
+        settings = dataclasses.replace(SimSettings(), **changes)
+    except CubliError as exc:
+        raise CubliError(str(exc).replace("simulation setting ", "--").replace("_", "-")) \
+            from None
+    if no_noise:
+        settings = settings.without_noise()
+    result = simulate_edge(design, params, ctrl, settings, seed)
+    write_sim_result(output, result, force=force, inputs=inputs)
+    return result
