@@ -38,7 +38,7 @@ def estimate(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
 ) -> None:
-    """Estimate FRFs with noise and total (co)variances (paper eqs. 26-30) from logs."""
+    """Estimate FRFs with noise and total (co)variances from logs (paper eqs 26-30)."""
     from cubli_sysid.errors import CubliError
     from cubli_sysid.frf import estimate_logs
 

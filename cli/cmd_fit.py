@@ -1,10 +1,109 @@
-"""`cubli-sysid fit`."""
+"""`cubli-sysid fit`: maximum-likelihood fit of the edge parameters to an FRF file."""
 
 from __future__ import annotations
 
-from ._common import not_yet
+from pathlib import Path
+
+import typer
+
+from ._common import out, warn
 
 
-def fit() -> None:
-    """Not yet available in this version."""
-    not_yet("fit")
+def _split(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _parse_fix(items: list[str]) -> dict[str, float]:
+    from cubli_sysid.errors import CubliError
+
+    fixed: dict[str, float] = {}
+    for item in items:
+        for part in item.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            name, sep, value = part.partition("=")
+            if not sep or not name.strip():
+                raise CubliError(f"--fix: expected NAME=VALUE, got {part!r}")
+            try:
+                fixed[name.strip()] = float(value)
+            except ValueError:
+                raise CubliError(f"--fix: value of {name.strip()} is not a number: "
+                                 f"{value!r}") from None
+    return fixed
+
+
+def _fmt(x: float | None, spec: str = ".5g") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def fit(
+    frf_file: Path = typer.Argument(..., help="FRF HDF5 file written by 'estimate'."),
+    output: Path = typer.Option(..., "-o", "--output", help="Fit JSON to write."),
+    params: Path | None = typer.Option(
+        None, "--params", help="Parameter TOML with start values and the fixed parameters "
+        "(default: the shipped nominal file)."),
+    free: str | None = typer.Option(
+        None, "--free", help="Comma-separated free parameters (default C_w,Theta,Theta_w,"
+        "l_h; fittable: K_m,C_w,Theta,Theta_w,l_h,tau)."),
+    fix: list[str] = typer.Option(
+        [], "--fix", help="NAME=VALUE: hold a parameter at VALUE [SI]; repeatable."),
+    outputs: str | None = typer.Option(
+        None, "--outputs", help="Comma-separated FRF outputs to fit (default: all of "
+        "theta_h,omega_h,omega_w in the file)."),
+    weight: str = typer.Option(
+        "auto", "--weight", help="auto | total | noise: total = per-output total variances "
+        "(the paper, default for one output), noise = full noise covariance (default for "
+        "several outputs)."),
+    delay: bool = typer.Option(False, "--delay", help="Also fit the input delay tau [s]."),
+    uncertainty: str = typer.Option(
+        "auto", "--uncertainty", help="auto | lines | realizations: covariance from the "
+        "per-line (co)variances, or from the scatter of the per-realization FRFs (auto: "
+        "realizations when nonlinear distortions show)."),
+    params_out: Path | None = typer.Option(
+        None, "--params-out", help="Also write the fitted parameters as a parameter TOML."),
+    starts: int = typer.Option(4, "--starts", help="Optimiser starts (multi-start)."),
+    force: bool = typer.Option(False, "--force", help="Replace existing outputs."),
+) -> None:
+    """Fit the physical parameters eta to an FRF (paper eq. 31), with uncertainties."""
+    from rich import box
+    from rich.table import Table
+
+    from cubli_sysid.fit import run_fit
+
+    result = run_fit(
+        frf_file, output, params_path=params, params_out=params_out, force=force,
+        free=_split(free), fixed=_parse_fix(fix), outputs=_split(outputs), weight=weight,
+        delay=delay, n_starts=starts, uncertainty=uncertainty,
+    )
+    if result.weighting.note:
+        warn(result.weighting.note)
+    table = Table(title=f"fit of {frf_file.name}: {', '.join(result.outputs)}",
+                  box=box.SIMPLE_HEAD, pad_edge=False)
+    for col in ("parameter", "value", "std", "rel. std", "unit", "nominal", "change"):
+        table.add_column(col, justify="left" if col in ("parameter", "unit") else "right",
+                         no_wrap=True)
+    for row in result.table():
+        table.add_row(
+            row["name"],
+            _fmt(row["value"]),
+            _fmt(row["std"], ".3g") if row["free"] else "fixed",
+            "-" if row["rel_std"] is None else f"{100 * row['rel_std']:.3g} %",
+            row["unit"],
+            _fmt(row["nominal"]),
+            "-" if row["change"] is None else f"{100 * row['change']:+.1f} %",
+        )
+    out.print(table)
+    out.print(f"weighting: {result.weighting.description}", markup=False)
+    out.print(f"uncertainty: {result.uncertainty['description']}", markup=False)
+    out.print(
+        f"cost V_ML = {result.cost:.4g}, expected {result.expected_cost:.4g} "
+        f"+- {result.cost_std:.3g} (z = {result.cost_z:+.2f}): {result.verdict}",
+        markup=False,
+    )
+    out.print(f"optimiser: {result.message}", markup=False)
+    out.print(f"wrote {output}" + (f" and {params_out}" if params_out else ""), markup=False)
+    for text in result.warnings:
+        warn(text)

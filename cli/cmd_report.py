@@ -29,7 +29,7 @@ def report(
     ),
     force: bool = typer.Option(False, "--force", help="Replace an existing output."),
 ) -> None:
-    """Write an HTML or PDF report: paper Fig. 8 per output, summary, fit, reproducibility."""
+    """Write an HTML or PDF report: the FRF figures of paper Fig 8, the fit, reproducibility."""
     from cubli_sysid.report import write_report
 
     res = write_report(output, frf, fit, experiment, force=force, fmt=fmt, title=title,

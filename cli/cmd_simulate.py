@@ -6,11 +6,14 @@ from pathlib import Path
 
 import typer
 
+from cubli_sysid.errors import CubliError
+
 from ._common import out
 
 
 def simulate(
-    design: Path = typer.Argument(..., help="Design file (HDF5 with a /design group)."),
+    design: Path | None = typer.Argument(
+        None, help="Design file (HDF5 with a /design group); optional with --mode corner."),
     output: Path = typer.Option(
         ..., "-o", "--output",
         help="Output log: .h5/.hdf5 (experiment HDF5) or .mcap (ROS 2 MCAP)."),
@@ -40,8 +43,30 @@ def simulate(
     no_friction: bool = typer.Option(False, "--no-friction",
                                      help="Switch the Coulomb friction off."),
     force: bool = typer.Option(False, "--force", help="Replace an existing output."),
+    mode: str = typer.Option(
+        "edge", "--mode",
+        help="edge: one edge, 1 input (default); corner: the 3D Cubli on its corner."),
+    duration: float = typer.Option(
+        10.0, "--duration", help="corner mode without a design: simulated time [s]."),
+    offset_deg: str = typer.Option(
+        "2,0", "--offset-deg",
+        help="corner mode: initial pitch,roll offset from the equilibrium [deg]."),
+    integrator: bool = typer.Option(
+        False, "--integrator", help="corner mode: LQR with wheel-angle integrators."),
+    log_imu: bool = typer.Option(
+        False, "--log-imu", help="corner mode: also log the six raw IMUs."),
+    mcap: Path | None = typer.Option(
+        None, "--mcap", help="corner mode: also write the log as ROS 2 MCAP to this file."),
 ) -> None:
-    """Simulate the Cubli balancing on an edge under the nominal LQR, excited by a design."""
+    """Simulate the Cubli balancing under the nominal LQR (edge, or corner with --mode corner)."""
+    if mode == "corner":
+        _corner(design, output, params, seed, duration, offset_deg, integrator, log_imu, mcap,
+                force)
+        return
+    if mode != "edge":
+        raise CubliError(f"--mode must be edge or corner, got {mode!r}")
+    if design is None:
+        raise CubliError("edge mode needs a design file: cubli-sysid simulate DESIGN -o OUT")
     from cubli_sysid.simulation import simulate_files
 
     result = simulate_files(
@@ -61,3 +86,32 @@ def simulate(
               f"max |omega_w| = {s['max_abs_omega_w']:.4g} rad/s, saturated samples: "
               f"{s['saturated_samples']} (i_max = {p.i_max:g} A)", markup=False, soft_wrap=True)
     out.print(f"wrote {output}", markup=False, soft_wrap=True)
+
+
+def _corner(design, output, params, seed, duration, offset_deg, integrator, log_imu, mcap,
+            force):
+    """``--mode corner``: the 3D simulator of :mod:`cubli_sysid.simulation3d`."""
+    from cubli_sysid.simulation3d import CornerSettings, run_corner_simulation, summary
+
+    try:
+        b, g = (float(v) for v in offset_deg.split(","))
+    except ValueError:
+        raise CubliError(f"--offset-deg takes PITCH,ROLL in degrees, got {offset_deg!r}") from None
+    suffix = Path(output).suffix.lower()
+    if suffix not in (".h5", ".hdf5"):
+        raise CubliError(f"output {output}: corner mode writes HDF5 (.h5 or .hdf5); "
+                         "add --mcap FILE.mcap for a ROS 2 log as well")
+    settings = CornerSettings(duration=duration, initial_offset_deg=(b, g),
+                              integrator=integrator, log_imu=log_imu)
+    result = run_corner_simulation(
+        output, params_path=params, design_path=design, settings=settings, seed=seed,
+        force=force, mcap_output=mcap)
+    s = summary(result)
+    out.print(f"corner: simulated {s['duration_s']:.1f} s ({s['samples']} samples, "
+              f"{s['segments']} segment(s)); equilibrium (yaw, pitch, roll) = "
+              f"({s['equilibrium_deg']}) deg", markup=False, soft_wrap=True)
+    out.print(f"max tilt from equilibrium {s['max_tilt_deg']:.3g} deg, rms current "
+              f"{s['u_rms_A']:.3g} A, saturated {100 * s['saturated_fraction']:.2g} % of samples",
+              markup=False, soft_wrap=True)
+    out.print(f"wrote {output}" + (f" and {mcap}" if mcap else ""), markup=False,
+              soft_wrap=True)

@@ -472,7 +472,21 @@ def _truth(experiment) -> dict[str, float]:
     return {}
 
 
-def _param_table(fit: Mapping, truth: Mapping[str, float]) -> Table:
+def _linear_truth(experiment, truth: Mapping[str, float]) -> dict[str, float]:
+    """The simulator's linear-model truth (C_w plus the Coulomb friction's Bussgang gain),
+    when it differs from the physical truth."""
+    if experiment is None or not truth:
+        return {}
+    d = (experiment.metadata or {}).get("true_params_linear")
+    if not isinstance(d, Mapping):
+        return {}
+    vals = {k: float(v) for k, v in d.items()
+            if k in PARAM_INFO and isinstance(v, (int, float)) and not isinstance(v, bool)}
+    return vals if any(vals.get(k) != truth.get(k) for k in ("C_w", "C_c")) else {}
+
+
+def _param_table(fit: Mapping, truth: Mapping[str, float],
+                 linear: Mapping[str, float] | None = None) -> Table:
     params = fit["parameters"]
     order = [n for n in PARAM_INFO if n in params] + [n for n in params if n not in PARAM_INFO]
     nominal_all = NOMINAL.as_dict()
@@ -480,6 +494,8 @@ def _param_table(fit: Mapping, truth: Mapping[str, float]) -> Table:
             "unit"]
     if truth:
         head += ["truth", "(value-truth)/std"]
+    if linear:
+        head += ["linear truth", "(value-linear)/std"]
     rows = []
     for name in order:
         p = params[name]
@@ -496,6 +512,10 @@ def _param_table(fit: Mapping, truth: Mapping[str, float]) -> Table:
                _num(nom), _pct(change), _num(zs, 3), unit]
         if truth:
             t = truth.get(name)
+            row += [_num(t), _num((v - t) / std, 3)
+                    if t is not None and std not in (None, 0) else "–"]
+        if linear:
+            t = linear.get(name)
             row += [_num(t), _num((v - t) / std, 3)
                     if t is not None and std not in (None, 0) else "–"]
         rows.append(tuple(row))
@@ -713,6 +733,14 @@ def build_report(
         if truth:
             fit_paras.append("The experiment records the simulator's true parameters; they "
                              "are shown beside the estimates.")
+        linear = _linear_truth(experiment, truth)
+        if linear:
+            fit_paras.append(
+                "The simulated wheel has Coulomb friction, which no linear model holds. The "
+                "best linear approximation sees it as extra viscous friction, its Bussgang "
+                "gain E[T_c omega_w]/E[omega_w^2] over the recorded wheel speeds: the "
+                "'linear truth' column has C_w = "
+                f"{_num(linear.get('C_w'))} N m s/rad, the value a correct fit should find.")
         plots_fit = []
         corr = fit.get("correlation") or {}
         names = list(corr.get("names", []) or [])
@@ -727,7 +755,7 @@ def build_report(
             fit_paras.append("The fit has no correlation matrix (fewer than one free "
                              "parameter or not recorded).")
         sections.append(Section("fit", "Parametric fit", tuple(fit_paras),
-                                (_param_table(fit, truth), cost_table), tuple(plots_fit)))
+                                (_param_table(fit, truth, linear), cost_table), tuple(plots_fit)))
 
     # ---- reproducibility
     rep_rows: list[tuple[str, str]] = [("report tool version", f"cubli-sysid {__version__}")]

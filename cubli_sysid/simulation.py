@@ -450,6 +450,34 @@ def _split(tau: float, T: float) -> tuple[int, float]:
 # --------------------------------------------------------------------------- simulator
 
 
+def coulomb_equivalent_damping(omega_w: np.ndarray, C_c: float, eps: float) -> float:
+    """Viscous damping equivalent to the wheel's Coulomb friction: its Bussgang gain.
+
+    For a (near-)Gaussian wheel speed, the best linear approximation of the friction
+    torque ``C_c tanh(omega_w / eps)`` is the gain ``E[T_c omega_w] / E[omega_w^2]``
+    (Bussgang's theorem). A linear-model fit then sees ``C_w + C_eq`` as the wheel's
+    viscous friction; the simulator records it as the linear model's "truth".
+
+    Parameters
+    ----------
+    omega_w : ndarray
+        True wheel speeds over the steady-state periods [rad/s].
+    C_c : float
+        Coulomb friction torque [N m].
+    eps : float
+        Smoothing speed of the friction [rad/s].
+
+    Returns
+    -------
+    float
+        ``C_eq`` [N m s/rad] (0 without friction).
+    """
+    w = np.asarray(omega_w, dtype=float).ravel()
+    if C_c == 0.0 or w.size == 0 or not np.any(w):
+        return 0.0
+    return float(np.mean(C_c * np.tanh(w / eps) * w) / np.mean(w * w))
+
+
 def plant_params(params: EdgeParams, settings: SimSettings) -> EdgeParams:
     """The true plant of a simulation: ``params`` with the settings' friction and delay."""
     changes = {}
@@ -580,7 +608,11 @@ def simulate_edge(
     block_offsets = np.arange(R, dtype=np.int64) * n
     start_ns = settings.start_time_ns
     real_start_ns = _stamps_ns(start_ns, block_offsets + lead, fs).tolist()
+    steady = slice(lead + design.transient_periods * design.samples_per_period, lead + n_real)
+    c_eq = coulomb_equivalent_damping(states[steady, 2, :], plant_p.C_c, settings.friction_eps)
     metadata = {
+        "coulomb_equivalent_damping": c_eq,
+        "true_params_linear": plant_p.replace(C_w=plant_p.C_w + c_eq, C_c=0.0).as_dict(),
         "source": "cubli-sysid simulate",
         "tool_version": __version__,
         "seed": seed,
