@@ -17,10 +17,3 @@ state = {"debug": bool(os.environ.get("CUBLI_SYSID_DEBUG"))}
 def warn(message: str) -> None:
     """Print a one-line warning on stderr."""
     err.print(f"warning: {message}", markup=False)
-
-
-def not_yet(name: str) -> None:
-    """Used by commands whose capability has not landed yet."""
-    from cubli_sysid.errors import CubliError
-
-    raise CubliError(f"'{name}' is not yet available in this version")

@@ -201,17 +201,10 @@ def test_success_path_of_probe(cli, probe_app, tmp_path):
     assert r.code == 0 and r.stdout.strip() == "probe ok" and r.stderr == ""
 
 
-def _stub_commands():
+def test_no_command_is_a_stub_any_more():
     from cli.commands import COMMANDS
 
-    return [name for name, func in COMMANDS
-            if (func.__doc__ or "").startswith("Not yet available")
-            and not inspect.signature(func).parameters]
-
-
-@pytest.mark.parametrize("name", _stub_commands() or ["(none left)"])
-def test_not_yet_available_commands_follow_the_pattern(cli, name):
-    if name == "(none left)":
-        pytest.skip("every command has landed")
-    line = _one_line_error(cli(name))
-    assert line == f"cubli-sysid: error: '{name}' is not yet available in this version"
+    stubs = [name for name, func in COMMANDS
+             if (func.__doc__ or "").startswith("Not yet available")
+             or not inspect.signature(func).parameters]
+    assert stubs == []
