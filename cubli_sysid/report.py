@@ -439,8 +439,55 @@ def g_unit_of(output: str, input_name: str = "u") -> str:
                   SIGNAL_UNITS.get(input_name, "") or "input unit")
 
 
+#: Quality entries shown in tables of their own (or already in the FRF table).
+_QUALITY_TABLED = ("realizations", "transient", "summary")
+
+
 def _quality_rows(quality: Mapping) -> list[tuple[str, str]]:
-    return [(str(k), _value_text(v)) for k, v in quality.items()]
+    rows = []
+    for k, v in quality.items():
+        if k in _QUALITY_TABLED and isinstance(quality.get("realizations"), list):
+            continue
+        if isinstance(v, Mapping | list | tuple) and not v:
+            v = "none"
+        rows.append((str(k), _value_text(v)))
+    return rows
+
+
+def _utc(t) -> str:
+    import datetime as _dt
+
+    try:
+        return _dt.datetime.fromtimestamp(float(t), _dt.UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    except (TypeError, ValueError, OverflowError, OSError):
+        return _value_text(t)
+
+
+def _realization_table(quality: Mapping) -> Table | None:
+    """Where each realization was found in the logs, how well it matched, its transient."""
+    reals = quality.get("realizations")
+    if not isinstance(reals, list) or not reals or not all(isinstance(r, Mapping) for r in reals):
+        return None
+    trans = quality.get("transient")
+    trans = trans if isinstance(trans, list) and len(trans) == len(reals) else [None] * len(reals)
+    rows = []
+    for r, t in zip(reals, trans, strict=True):
+        worst = (max((float(v) for v in t.values() if isinstance(v, int | float)), default=None)
+                 if isinstance(t, Mapping) else None)
+        start = r.get("t_start")
+        rows.append((
+            _value_text(r.get("realization", "")), _value_text(r.get("source", "")),
+            _utc(start) + " UTC" if isinstance(start, int | float) and start > 1e8
+            else _num(start), _value_text(r.get("start_sample", "")),
+            _num(r.get("match")), _num(r.get("gain")), _num(worst, 3),
+        ))
+    threshold = quality.get("transient_threshold")
+    title = "Realizations found in the logs"
+    if threshold is not None:
+        title += f" (first-period transient ratio warns above {_num(threshold, 3)})"
+    return Table("realizations", title,
+                 ("realization", "log", "start", "start sample", "match", "reference gain",
+                  "first-period ratio"), tuple(rows))
 
 
 def _quality_warnings(quality: Mapping) -> list[str]:
@@ -617,6 +664,9 @@ def build_report(
         _frf_stats_table(frf, band),
     ]
     if frf.quality:
+        real_table = _realization_table(frf.quality)
+        if real_table is not None:
+            exp_tables.append(real_table)
         exp_tables.append(Table("quality", "Data quality", ("item", "value"),
                                 tuple(_quality_rows(frf.quality))))
     else:

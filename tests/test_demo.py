@@ -16,6 +16,9 @@ def test_demo_runs_end_to_end_and_finds_the_truth(cli, tmp_path):
         assert (out / name).is_file(), name
     assert not (out / "report.pdf").exists()
     assert "same FRF" in r.stdout and "report" in r.stdout
+    html = (out / "report.html").read_text()
+    assert "Realizations found in the logs" in html and "experiment.mcap" in html
+    assert html.count("UTC</td>") == 4  # each realization's start time in the log
     fit = json.loads((out / "fit.json").read_text())
     from cubli_sysid.io.hdf5 import read_experiment
 
