@@ -12,7 +12,8 @@ from ._common import out
 def demo(
     output: Path = typer.Option(
         Path("cubli-sysid-demo"), "-o", "--output", help="Directory for every file written."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the design and the simulation."),
+    seed: int = typer.Option(
+        0, "--seed", help="Seed of the design; the simulation uses seed + 1."),
     fast: bool = typer.Option(
         False, "--fast", help="A shorter experiment (0.2 Hz grid, 3 periods), for a quick look."),
     no_pdf: bool = typer.Option(False, "--no-pdf", help="Skip the PDF report."),

@@ -64,7 +64,7 @@ def _root(
 
 
 for _name, _func in commands.COMMANDS:
-    app.command(_name)(_func)
+    app.command(_name, short_help=commands.SHORT_HELP[_name])(_func)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
@@ -116,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
             markup=False,
         )
         sys.exit(1)
+    if rv == 130:  # typer turns a KeyboardInterrupt into Exit(130), returned here
+        err.print("cubli-sysid: interrupted; no partial output was left", markup=False)
     sys.exit(rv if isinstance(rv, int) else 0)
 
 

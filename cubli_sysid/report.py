@@ -711,6 +711,8 @@ def build_report(
             data=dict(f=np.asarray(frf.f), G=frf.G[i], var_total=frf.var_total[i],
                       var_noise=frf.var_noise[i], G_model=gm, output=name, unit=unit,
                       band=band, title=f"{frf.input} -> {name}{note}",
+                      model_label="model (not fitted to this output)" if note
+                      else "fitted model",
                       band_label=f"{int(100 * RATIO_BAND_COVERAGE)} % range if there were no "
                                  "nonlinear distortion"),
         ))

@@ -14,3 +14,13 @@ def test_help_lists_every_command(cli):
     assert r.code == 0
     for name in ("design", "simulate", "estimate", "fit", "report", "demo", "inspect"):
         assert name in r.stdout
+
+
+def test_help_summaries_are_whole_sentences(cli):
+    r = cli("--help")
+    listing = r.stdout.split("Commands:", 1)[1]
+    lines = [ln for ln in listing.splitlines() if ln.strip()]
+    assert len(lines) == 7
+    for ln in lines:
+        assert ln.rstrip().endswith("."), ln
+        assert not ln.rstrip().endswith("..."), ln
