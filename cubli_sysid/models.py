@@ -476,6 +476,19 @@ def delay_augmented(dm: DiscreteModel) -> tuple[np.ndarray, np.ndarray]:
     return Phi, Gam
 
 
+def closed_loop_spectral_radius(params: EdgeParams, K: np.ndarray, fs: float) -> float:
+    """Spectral radius of the linearised loop ``u_k = -K x_k`` on the plant ``params``.
+
+    The plant's input delay ``params.tau`` is included (:func:`delay_augmented`), so a
+    controller designed without it can be checked against a delayed plant. Below 1 the
+    loop is stable.
+    """
+    Phi, Gam = delay_augmented(discretize(params, fs))
+    Kx = np.zeros(Phi.shape[0])
+    Kx[:3] = np.asarray(K, dtype=float)
+    return float(np.max(np.abs(np.linalg.eigvals(Phi - np.outer(Gam, Kx)))))
+
+
 def _split_delay(tau: float, T: float) -> tuple[int, float]:
     d = int(math.floor(tau / T + 1e-12))
     tau_f = tau - d * T

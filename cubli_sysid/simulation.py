@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import CubliError
 from .excitation import Design
-from .models import NOMINAL, EdgeParams, linearize, lqr_edge
+from .models import NOMINAL, EdgeParams, closed_loop_spectral_radius, linearize, lqr_edge
 
 if TYPE_CHECKING:  # pragma: no cover
     from .io.hdf5 import Experiment
@@ -538,6 +538,14 @@ def simulate_edge(
             f"must be below one sample period ({T} s)"
         )
     K = np.asarray(lqr_edge(controller_params, fs).K, dtype=float)
+    rho = closed_loop_spectral_radius(plant_p, K, fs)
+    if rho >= 1.0:
+        raise CubliError(
+            f"the LQR designed from the controller parameters does not stabilise this plant "
+            f"(closed-loop spectral radius {rho:.4f} >= 1 with input delay tau = "
+            f"{plant_p.tau:g} s): the real Cubli would oscillate or fall; reduce the delay "
+            "or the plant/controller mismatch"
+        )
     R = design.realizations
     n_real = design.samples_per_realization
     lead = int(round(settings.idle_before * fs))
