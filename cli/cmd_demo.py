@@ -58,7 +58,8 @@ def demo(
     out.print(table)
     fit = res.fit
     out.print("linear truth: C_w plus the Bussgang gain of the wheel's Coulomb friction, the "
-              "viscous friction a linear model sees", markup=False, soft_wrap=True)
+              "viscous friction a linear model sees (an approximation inside the loop)",
+              markup=False, soft_wrap=True)
     out.print(f"cost {fit['cost']:.1f}, expected {fit['expected_cost']:.1f} "
               f"+- {fit.get('cost_std') or float('nan'):.1f} for a correct model: "
               f"{fit['verdict']}", markup=False, soft_wrap=True)

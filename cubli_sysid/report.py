@@ -792,7 +792,10 @@ def build_report(
                 "best linear approximation sees it as extra viscous friction, its Bussgang "
                 "gain E[T_c omega_w]/E[omega_w^2] over the recorded wheel speeds: the "
                 "'linear truth' column has C_w = "
-                f"{_num(linear.get('C_w'))} N m s/rad, the value a correct fit should find.")
+                f"{_num(linear.get('C_w'))} N m s/rad. Bussgang's gain is exact for a static "
+                "nonlinearity with a Gaussian input in open loop; inside the balancing loop it "
+                "is an approximation of the best linear model (good to a few per cent), so "
+                "read that column's z-scores with this in mind.")
         plots_fit = []
         corr = fit.get("correlation") or {}
         names = list(corr.get("names", []) or [])
