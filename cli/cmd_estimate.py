@@ -45,6 +45,10 @@ def estimate(
     outs = tuple(s.strip() for s in outputs.split(",") if s.strip())
     if not outs:
         raise CubliError("--outputs: give at least one signal name")
+    if input in outs:
+        raise CubliError(f"--input {input!r} is also one of --outputs ({', '.join(outs)})")
+    if reference == input or reference in outs:
+        raise CubliError(f"--reference {reference!r} is also the input or an output")
     frf = estimate_logs(logs, output=output, design=design, channels=channels, input=input,
                         outputs=outs, reference=reference, max_dropped=max_dropped,
                         force=force)

@@ -698,12 +698,10 @@ def design_multisine(
     F = excited.size
     if phases == "schroeder":
         phi = np.tile(schroeder_phases(amplitudes), (R, 1))
-        warnings.warn(
-            "--phases schroeder is deterministic: all realizations are the same signal, so "
-            "the total variance cannot reveal nonlinear distortions",
-            CubliWarning,
-            stacklevel=2,
-        )
+        text = ("--phases schroeder is deterministic: all realizations are the same signal, "
+                "so the total variance cannot reveal nonlinear distortions")
+        extra.setdefault("warnings", []).append(text)  # recorded in the design file too
+        warnings.warn(text, CubliWarning, stacklevel=2)
     else:
         phi = rng_phases.uniform(0.0, 2.0 * np.pi, size=(R, F))
         if phases == "minimized":

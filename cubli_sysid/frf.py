@@ -138,6 +138,7 @@ def realization_spectra(
     signals: Sequence[str],
     reference: str | None = "r",
     index: int = 0,
+    reference_spectrum: np.ndarray | None = None,
 ) -> np.ndarray:
     """Reference-aligned period spectra of one realization.
 
@@ -154,6 +155,9 @@ def realization_spectra(
         logged) uses the design's own spectrum of realization ``index``.
     index : int
         Realization number in the design (used without a logged reference).
+    reference_spectrum : ndarray, shape (F,), complex, optional
+        ``R^[r](k)`` already computed by the caller (the period mean of
+        :func:`period_spectra` of the logged reference); spares reading it again.
 
     Returns
     -------
@@ -166,8 +170,12 @@ def realization_spectra(
         raise CubliError(f"realization {index}: signal {missing[0]!r} missing "
                          f"(have {', '.join(realization)})")
     need = (Pt + P) * N
-    arrs = []
-    for s in signals:
+    lines = np.asarray(design.lines, dtype=np.int64)
+    use_ref = reference is not None and reference in realization
+    Rk = None if reference_spectrum is None else np.asarray(reference_spectrum, dtype=complex)
+    # one signal at a time (peak memory: one signal and its spectrum, not the realization)
+    X = np.empty((len(signals), P, lines.size), dtype=complex)
+    for j, s in enumerate(signals):
         x = np.asarray(realization[s], dtype=float)
         if x.ndim != 1:
             raise CubliError(f"realization {index}: signal {s!r} is not 1-D")
@@ -176,16 +184,19 @@ def realization_spectra(
                 f"realization {index}: signal {s!r} has {x.size} samples = "
                 f"{x.size / N:.2f} periods; the design needs {Pt} transient + {P} periods "
                 f"= {need} samples (too few periods)")
-        if not np.all(np.isfinite(x[:need])):
+        # a finite sum proves every sample finite (NaN/inf propagate); else look closer
+        if not np.isfinite(x[:need].sum()) and not np.all(np.isfinite(x[:need])):
             bad = int(np.flatnonzero(~np.isfinite(x[:need]))[0])
             raise CubliError(f"realization {index}: signal {s!r} has a non-finite value at "
                              f"sample {bad}")
-        arrs.append(x[:need])
-    X = period_spectra(np.stack(arrs), N, design.lines, skip=Pt, periods=P)  # (nz, P, F)
-    if reference is not None and reference in realization:
+        X[j] = period_spectra(x[:need], N, lines, skip=Pt, periods=P)
+        if use_ref and s == reference and reference_spectrum is None:
+            Rk = X[j].mean(axis=0)
+        del x
+    if use_ref and Rk is None:
         Rk = period_spectra(np.asarray(realization[reference], dtype=float)[:need], N,
-                            design.lines, skip=Pt, periods=P).mean(axis=0)
-    else:
+                            lines, skip=Pt, periods=P).mean(axis=0)
+    elif not use_ref and reference_spectrum is None:
         Rk = np.fft.rfft(design.r()[index])[design.lines]
     if np.any(np.abs(Rk) == 0):
         raise CubliError(f"realization {index}: reference {reference!r} has no power at an "
@@ -276,10 +287,12 @@ def estimate_frf(
     ----------
     design : Design
         The multisine design (N, P, transient periods, lines).
-    realizations : sequence of mapping str -> 1-D array
+    realizations : iterable of mapping str -> 1-D array
         One mapping per realization, sample 0 = first sample of its first transient
         period (exactly :attr:`cubli_sysid.io.hdf5.Experiment.realizations`). Arrays may
         be longer than the design's ``(transient + P) N`` samples; the rest is ignored.
+        A generator of lazily read mappings is consumed one realization at a time, each
+        signal being accessed once (streaming; see docs/performance.md).
     outputs : sequence of str
         Output signal names (rows of G).
     input : str
@@ -308,12 +321,19 @@ def estimate_frf(
         raise CubliError("no outputs given")
     if input in outputs:
         raise CubliError(f"input {input!r} is also listed as an output")
-    if len(realizations) == 0:
-        raise CubliError("no realizations to estimate from")
-    idx = list(range(len(realizations))) if indices is None else list(indices)
     signals = (input, *outputs)
-    Z = np.stack([realization_spectra(design, rz, signals, reference, i)
-                  for rz, i in zip(realizations, idx, strict=True)])
+    Z = []
+    it = iter(indices) if indices is not None else None
+    for k, rz in enumerate(realizations):  # one at a time: a sequence or a (lazy) iterable
+        i = k if it is None else next(it, None)
+        if i is None:
+            raise CubliError(f"{k + 1} realizations but only {k} indices")
+        Z.append(realization_spectra(design, rz, signals, reference, i))
+    if not Z:
+        raise CubliError("no realizations to estimate from")
+    if it is not None and next(it, None) is not None:
+        raise CubliError(f"{len(Z)} realizations but more indices")
+    Z = np.stack(Z)
     return frf_from_spectra(Z, design.fs, design.samples_per_period, design.lines, outputs,
                             input=input, quality=quality)
 
@@ -363,19 +383,37 @@ def estimate_logs(
     """
     from .io.files import check_output_path
     from .io.hdf5 import write_frf
-    from .io.ingest import load_experiment
+    from .io.ingest import experiment_stream, load_experiment
 
     plist = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     inputs = plist + [Path(x) for x in (design, channels) if isinstance(x, (str, Path))]
     if output is not None:
         check_output_path(output, force=force, inputs=inputs)
     outs = tuple(outputs) if outputs is not None else OUTPUTS_DEFAULT
-    exp = load_experiment(plist, design=design, channels=channels, input=input, outputs=outs,
-                          reference=reference, max_dropped=max_dropped)
-    quality = dict(exp.metadata.get("quality", {}))
-    frf = estimate_frf(exp.design, exp.realizations, outputs=outs, input=input,
-                       reference=reference, quality=quality)
+    frf = None
+    if channels is None:
+        # experiment HDF5 logs: streamed realization by realization, signal by signal
+        with experiment_stream(plist, design=design, input=input, outputs=outs,
+                               reference=reference) as st:
+            if st is not None:
+                Z = []
+                for i, rz, Rk in st.realizations():
+                    Z.append(realization_spectra(st.design, rz, (input, *outs), reference, i,
+                                                 reference_spectrum=Rk))
+                    st.record_spectra(i, Z[-1])
+                quality = st.quality()
+                quality["max_dropped"] = int(max_dropped)
+                dsg = st.design
+                frf = frf_from_spectra(np.stack(Z), dsg.fs, dsg.samples_per_period,
+                                       dsg.lines, outs, input=input, quality=quality)
+    if frf is None:
+        exp = load_experiment(plist, design=design, channels=channels, input=input,
+                              outputs=outs, reference=reference, max_dropped=max_dropped)
+        quality = dict(exp.metadata.get("quality", {}))
+        frf = estimate_frf(exp.design, exp.realizations, outputs=outs, input=input,
+                           reference=reference, quality=quality)
+        dsg = exp.design
     frf.quality["summary"] = frf_summary(frf)
     if output is not None:
-        write_frf(output, frf, force=force, design=exp.design, inputs=inputs)
+        write_frf(output, frf, force=force, design=dsg, inputs=inputs)
     return frf

@@ -674,8 +674,10 @@ def _check_fall(theta: np.ndarray, X_next: np.ndarray, first: int, lead: int, fs
              else f"{-t:.2f} s before the start of its excitation (idle lead-in)")
     raise CubliError(
         f"realization {int(r)}: the Cubli fell, |theta_h| = {abs(value):.3g} rad exceeds "
-        f"the limit {limit:.3g} rad at {where} (sample {k - lead}); lower the excitation "
-        "or check the plant and controller parameters"
+        f"the limit {limit:.3g} rad at {where} (sample {k - lead}); "
+        + ("lower the excitation or check the plant and controller parameters" if t >= 0 else
+           "it fell before any excitation: check the plant and controller parameters, the "
+           "current limit and the initial tilt")
     )
 
 

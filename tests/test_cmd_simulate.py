@@ -125,7 +125,8 @@ def test_bad_design_and_params_files_exit_2(cli, tmp_path, design_file):
 
 
 def test_fall_exits_2_naming_realization_and_time(cli, design_file, tmp_path):
-    weak = write_params(tmp_path / "weak.toml", NOMINAL.replace(K_m=0.005))
+    # a current limit of 0.02 A cannot hold the tilt against the noise: the Cubli falls
+    weak = write_params(tmp_path / "weak.toml", NOMINAL.replace(i_max=0.02))
     line = one_error_line(cli("simulate", design_file, "-o", tmp_path / "e.mcap",
                               "--params", weak))
     assert "realization 0" in line and "fell" in line and " s " in line

@@ -296,11 +296,14 @@ def test_default_settings_are_the_documented_ones():
 
 
 def test_fall_is_reported_with_realization_and_time():
-    # a motor five times weaker than the controller assumes: the loop is unstable
-    heavy = NOMINAL.replace(K_m=0.005)
+    # released at 0.5 rad the motor (at most K_m i_max = 0.13 N m) cannot hold gravity
+    # (mgl sin 0.5 = 0.23 N m): the linear loop is stable, the Cubli falls all the same
     design = make_design(N=100, R=2, P=2, Pt=1)
     with pytest.raises(CubliError, match=r"realization \d: the Cubli fell.* s (after|before)"):
-        simulate_edge(design, heavy, settings=SimSettings(), seed=0)
+        simulate_edge(design, NOMINAL, settings=SimSettings(initial_tilt=0.5), seed=0)
+    # a motor five times weaker than the controller assumes: refused before simulating
+    with pytest.raises(CubliError, match="does not stabilise"):
+        simulate_edge(design, NOMINAL.replace(K_m=0.005), settings=SimSettings(), seed=0)
 
 
 @pytest.mark.parametrize("kw", [{"gyro_noise": -1.0}, {"friction_eps": 0.0},

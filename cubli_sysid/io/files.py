@@ -90,10 +90,28 @@ def check_output_path(
         raise CubliError(f"output exists: {p} (use --force to replace it)")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
+        if parent.exists():
+            raise CubliError(f"output {p}: {parent} is a file, not a directory")
         raise CubliError(f"output directory does not exist: {parent}")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise CubliError(f"output directory is not writable: {parent}")
+    # os.access says yes to root even on read-only mounts: really try to create a file
+    tmp = _make_temp(p, parent)
+    with contextlib.suppress(OSError):
+        tmp.unlink()
     return p
+
+
+def _make_temp(p: Path, parent: Path) -> Path:
+    """Create the (empty) temporary file for output ``p``; CubliError if the directory
+    refuses it."""
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=parent)
+    except OSError as exc:
+        raise CubliError(f"output directory is not writable: {parent} "
+                         f"({exc.strerror or exc})") from None
+    os.close(fd)
+    return Path(tmp_name)
 
 
 @contextlib.contextmanager
@@ -114,9 +132,7 @@ def atomic_output(
     """
     p = check_output_path(path, force=force, inputs=inputs)
     parent = p.parent if str(p.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp = _make_temp(p, parent)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
@@ -125,7 +141,10 @@ def atomic_output(
         if p.exists() and not force:  # appeared while we worked
             raise CubliError(f"output exists: {p} (use --force to replace it)")
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(exc, OSError) and exc.errno is not None:  # disk full, I/O error...
+            raise CubliError(f"cannot write output {p}: {exc.strerror or exc}; nothing was "
+                             "written") from exc
         raise

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,8 +22,10 @@ from ..excitation import Design
 from ..frf import FRFData
 from .files import atomic_output, check_input_file
 
-#: Largest number of elements one dataset may have before the reader refuses it.
-MAX_ELEMENTS = 2**31
+#: Largest number of elements one dataset may have before the reader refuses it: 2**27
+#: (1 GiB of float64, over 30 days of one signal at 50 Hz). A compressed dataset of
+#: constant values is tiny on disk, so the size must be checked before reading.
+MAX_ELEMENTS = 2**27
 
 EXPERIMENT_SCHEMA = "cubli-sysid/experiment"
 FRF_SCHEMA = "cubli-sysid/frf"
@@ -318,8 +320,8 @@ def is_experiment_file(path: str | Path) -> bool:
         with h5py.File(path, "r") as fh:
             s = fh.attrs.get("schema", b"")
             return (s.decode() if isinstance(s, bytes) else str(s)) == EXPERIMENT_SCHEMA
-    except (OSError, ValueError):
-        return False
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, UnicodeDecodeError):
+        return False  # a corrupt file: the reader that opens it for real says what is wrong
 
 
 def read_experiment(
@@ -387,6 +389,108 @@ def read_experiment(
     return Experiment(design, reals, fs, units, metadata)
 
 
+class LazyRealization(Mapping):
+    """One ``/realizations/k`` group of an open experiment file, read signal by signal.
+
+    Reading a signal (``rz[name]``) checks it like :func:`read_experiment` does (links,
+    storage, rank, dtype, finite values) and returns a fresh array; nothing is cached, so
+    a consumer holding one signal at a time holds one signal's memory.
+    """
+
+    def __init__(self, group: h5py.Group, path: str | Path, names: Sequence[str]) -> None:
+        self._g, self._path, self._names = group, Path(path), tuple(names)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._names:
+            raise KeyError(name)
+        x = read_array(self._g, name, ndim=1)
+        if not np.isfinite(x.sum()) and not np.all(np.isfinite(x)):  # finite sum: all finite
+            bad = int(np.flatnonzero(~np.isfinite(x))[0])
+            raise CubliError(f"{self._path}: {self._g.name}/{name}: non-finite value at "
+                             f"sample {bad}")
+        return x
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names  # (Mapping's default would read the data)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def length(self, name: str) -> int:
+        """Samples of dataset ``name`` (read from its shape, not its data)."""
+        ds = safe_child(self._g, name, h5py.Dataset)
+        if ds.ndim != 1:
+            raise CubliError(f"{_where(ds)}: expected 1-D data, got shape {ds.shape}")
+        return int(ds.shape[0])
+
+    @property
+    def where(self) -> str:
+        """``file:/realizations/k`` for messages."""
+        return f"{self._path.name}:{self._g.name}"
+
+
+@dataclass(frozen=True)
+class ExperimentHandle:
+    """An experiment file opened for streaming (see :func:`open_experiment`)."""
+
+    design: Design
+    fs: float
+    metadata: dict
+    keys: tuple[str, ...]
+    realizations: tuple[LazyRealization, ...]
+    design_r: np.ndarray | None = None  # /design/r as stored (checked against the design)
+
+
+@contextlib.contextmanager
+def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[ExperimentHandle]:
+    """Open an experiment file for reading realization by realization (streaming).
+
+    The header, design and group layout are validated as by :func:`read_experiment`;
+    signal data are read only when a :class:`LazyRealization` is indexed, while the file
+    is open (inside the ``with``).
+
+    Parameters
+    ----------
+    path : path-like
+    signals : sequence of str
+        Signals each realization must have.
+    """
+    with open_h5(path, "experiment") as fh:
+        schema = _attr(fh, "schema", str, required=False, default="")
+        if schema != EXPERIMENT_SCHEMA:
+            raise CubliError(f"{path}: not a cubli-sysid experiment file (schema {schema!r})")
+        version = _attr(fh, "schema_version", int, required=False, default=1)
+        if version > SCHEMA_VERSION:
+            raise CubliError(f"{path}: schema_version {version} is newer than this tool reads")
+        fs = _attr(fh, "fs", float)
+        dg = safe_child(fh, "design", h5py.Group)
+        design = read_design_group(dg)
+        design_r = read_array(dg, "r", ndim=2, required=False)
+        if abs(fs - design.fs) > 1e-9 * fs:
+            raise CubliError(f"{path}: file fs {fs} Hz differs from the design's {design.fs} Hz")
+        try:
+            metadata = json.loads(_attr(fh, "metadata", str, required=False, default="{}"))
+        except json.JSONDecodeError:
+            metadata = {}
+        rg = safe_child(fh, "realizations", h5py.Group)
+        keys = sorted(rg.keys(), key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+        if not keys:
+            raise CubliError(f"{path}: /realizations is empty")
+        reals = []
+        for k in keys:
+            if not k.isdigit():
+                raise CubliError(f"{path}: /realizations/{k}: group names must be 0, 1, 2, ...")
+            g = safe_child(rg, k, h5py.Group)
+            for name in signals:
+                if name not in g:
+                    raise CubliError(f"{path}: /realizations/{k}: missing {name!r}")
+            reals.append(LazyRealization(g, path, signals))
+        yield ExperimentHandle(design, fs, metadata, tuple(keys), tuple(reals), design_r)
+
+
 # --------------------------------------------------------------------------- FRF
 
 
@@ -445,6 +549,15 @@ def read_frf(path: str | Path) -> FRFData:
         Y_R = read_array(g, "Y_R", ndim=2, kind="c", shape=(ny, F))
         Gr = read_array(g, "G_realizations", ndim=3, kind="c", shape=(None, ny, F),
                         required=False)
+        for name, arr in (("f", f), ("G", G), ("var_total", vt), ("var_noise", vn),
+                          ("U_R", U_R), ("Y_R", Y_R)):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                col = np.argwhere(bad)[0][-1]
+                raise CubliError(
+                    f"{path}:/frf/{name}: {int(bad.sum())} non-finite (NaN/inf) value(s), "
+                    f"first at line {col} ({f[col] if np.isfinite(f[col]) else 'nan'} Hz); "
+                    "re-estimate the FRF")
         inp = _attr(g, "input", str, required=False, default="u")
         try:
             quality = json.loads(_attr(g, "quality", str, required=False, default="{}"))

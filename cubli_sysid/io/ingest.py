@@ -25,6 +25,7 @@ The pipeline, all of it vectorised over samples:
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -78,8 +79,8 @@ def log_kind(path: str | Path) -> str:
             with h5py.File(p, "r") as fh:
                 schema = fh.attrs.get("schema", b"")
                 schema = schema.decode() if isinstance(schema, bytes) else str(schema)
-        except (OSError, ValueError):
-            schema = ""
+        except (OSError, ValueError, KeyError, TypeError, RuntimeError, UnicodeDecodeError):
+            schema = ""  # corrupt: the reader opening it for real says what is wrong
         if schema in ("cubli-sysid/design", "cubli-sysid/frf"):
             raise CubliError(f"{p}: a {schema.split('/')[1]} file, not a log (give it as "
                              "--design; logs are experiment HDF5, MCAP or foreign HDF5)")
@@ -290,6 +291,15 @@ def place_on_grid(
                              f"{int(bad.sum())} NaN/inf sample(s), first at "
                              f"{(r.t_ns[bad][0] - r.t_ns.min()) * 1e-9:.3f} s after its first "
                              "sample")
+    for s in names:  # a log at another rate would otherwise show as drops or duplicates
+        dt = np.diff(np.unique(raw[s].t_ns)) * 1e-9
+        if dt.size >= 8:
+            med = float(np.median(dt))
+            if abs(med * fs - 1.0) > 0.02:
+                raise CubliError(
+                    f"{source}: signal {s} (topic {raw[s].topic}) is sampled every "
+                    f"{1e3 * med:.3f} ms ({1 / med:.4g} Hz) but the design's fs is {fs:g} Hz; "
+                    "wrong design file or logging rate?")
     t_ref = min(int(raw[s].t_ns.min()) for s in names)
     tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
     vals, fidx = {}, {}
@@ -444,11 +454,28 @@ def _incomplete(segments: Sequence[Segment], design: Design, reference: str, i: 
             continue
         ncc, _ = _ncc(x, first)
         hit = np.flatnonzero(ncc >= threshold)
-        if hit.size and seg.length - int(hit[-1]) < design.samples_per_realization:
-            k = int(hit[0])
-            if seg.length - k >= design.samples_per_realization:
-                k = int(hit[-1])
-            have = seg.length - k
+        if not hit.size:
+            continue
+        # runs of consecutive matching periods (hits N apart, +-1 sample): a realization
+        # is a run; one shorter than the design's periods was cut (log end, or the next
+        # realization started early)
+        step = np.diff(hit)
+        cont = np.abs(step - N) <= 1
+        starts = np.concatenate([[0], np.flatnonzero(~cont & (step > 1)) + 1])
+        found = None
+        for a in starts:
+            b = a
+            while b + 1 < hit.size and (abs(int(hit[b + 1] - hit[b]) - N) <= 1
+                                        or hit[b + 1] - hit[b] <= 1):
+                b += 1
+            k0, k1 = int(hit[a]), int(hit[b])
+            periods = round((k1 - k0) / N) + 1
+            have = seg.length - k0 if k1 + 2 * N > seg.length else periods * N
+            if have < design.samples_per_realization:
+                found = (k0, have)
+                break
+        if found is not None:
+            k, have = found
             where = (f"t = {seg.t0 + k / design.fs:.3f} s" if np.isfinite(seg.t0)
                      else f"sample {k}")
             raise CubliError(
@@ -551,12 +578,24 @@ def transient_check(design: Design, realization: Mapping[str, np.ndarray],
     from ..frf import period_spectra
 
     N, P, Pt = design.samples_per_period, design.periods, design.transient_periods
+    if P < 3:
+        return {s: float("nan") for s in signals}
+    X = period_spectra(np.stack([np.asarray(realization[s], dtype=float) for s in signals]),
+                       N, design.lines, skip=Pt, periods=P)  # (ns, P, F)
+    return transient_from_spectra(X, signals)
+
+
+def transient_from_spectra(X: np.ndarray, signals: Sequence[str]) -> dict[str, float]:
+    """:func:`transient_check` from period spectra ``X`` of shape (ns, P, F).
+
+    The statistic only uses magnitudes of differences between periods at each line, so
+    spectra multiplied line by line by a unit phase (reference-aligned ones) give the same.
+    """
+    P = X.shape[1]
     out: dict[str, float] = {}
     if P < 3:
         return {s: float("nan") for s in signals}
     f_median = (P - 2) * (2.0 ** (1.0 / (P - 2)) - 1.0)
-    X = period_spectra(np.stack([np.asarray(realization[s], dtype=float) for s in signals]),
-                       N, design.lines, skip=Pt, periods=P)  # (ns, P, F)
     m = X[:, 1:].mean(axis=1)
     s2 = np.sum(np.abs(X[:, 1:] - m[:, None]) ** 2, axis=1) / (P - 2)
     d2 = np.abs(X[:, 0] - m) ** 2
@@ -602,6 +641,29 @@ def _same_design(a: Design, b: Design) -> bool:
             and np.allclose(a.r(), b.r(), rtol=0, atol=1e-9 * np.abs(a.r()).max()))
 
 
+def _recording_warnings(func):  # noqa: ANN001, ANN202
+    """Decorator: every CubliWarning issued while ``func`` reads the logs (salvaged MCAP,
+    ambiguous matches...) is also recorded in ``metadata["quality"]["warnings"]`` of the
+    Experiment it returns, then re-issued to the caller."""
+    import functools
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            exp = func(*args, **kwargs)
+        listed = exp.metadata.setdefault("quality", {}).setdefault("warnings", [])
+        for w in caught:
+            text = str(w.message)
+            if issubclass(w.category, CubliWarning) and text not in listed:
+                listed.append(text)
+            warnings.warn(w.message, w.category, stacklevel=2)  # at the caller's line
+        return exp
+
+    return wrapper
+
+
+@_recording_warnings
 def load_experiment(
     paths: Sequence[str | Path] | str | Path,
     design: Design | str | Path | None = None,
@@ -724,6 +786,13 @@ def load_experiment(
             for s, v in f[key].items():
                 quality[key][s] = v
         quality["segments"] += f["segments"]
+    for s, v in quality["dropped"].items():
+        warn_list.append(f"signal {s}: {v['count']} dropped sample(s) interpolated (within "
+                         f"--max-dropped {max_dropped})")
+    for s, v in quality["duplicates"].items():
+        if v.get("conflicting"):
+            warn_list.append(f"signal {s}: {v['conflicting']} conflicting duplicate sample(s) "
+                             "(the last value of each was kept)")
     quality["warnings"] = warn_list
     if warn:
         for w in warn_list:
@@ -731,6 +800,154 @@ def load_experiment(
     units = {s: SIGNAL_UNITS.get(s, "") for s in names}
     meta = {"quality": quality, "source_metadata": pieces.experiment_meta}
     return Experiment(dsg, reals, dsg.fs, units, meta)
+
+
+# --------------------------------------------------------------------------- streaming
+
+
+class ExperimentStream:
+    """Experiment files read realization by realization (see :func:`experiment_stream`).
+
+    Attributes
+    ----------
+    design : Design
+    order : list of (LazyRealization, Match)
+        The group holding each design realization, in design order.
+    """
+
+    def __init__(self, design: Design, order: list, paths: Sequence[Path], input: str,
+                 outputs: Sequence[str], reference: str, warn: bool,
+                 metadata: list[dict], ref_spectra: list[np.ndarray]) -> None:
+        self.design, self.order, self.paths = design, order, list(paths)
+        self.ref_spectra = ref_spectra
+        self.input, self.outputs, self.reference = input, tuple(outputs), reference
+        self.warn = warn
+        self.metadata = metadata
+        self.transient: list[dict] = []
+        self.warn_list: list[str] = []
+
+    def realizations(self):  # noqa: ANN201 - generator of (index, mapping, R^[r](k))
+        """``(design index, lazy mapping, period-mean reference spectrum)`` in design
+        order (the reference was transformed in the matching pass)."""
+        for i, (rz, _m) in enumerate(self.order):
+            yield i, rz, self.ref_spectra[i]
+
+    def record_spectra(self, i: int, Z: np.ndarray) -> None:
+        """Transient check of realization ``i`` from its aligned spectra (P, nz, F)
+        (rows: input then outputs), and the gain warning."""
+        m = self.order[i][1]
+        sigs = [self.input, *self.outputs]
+        tc = transient_from_spectra(np.swapaxes(Z, 0, 1), sigs)
+        self.transient.append({k: (None if np.isnan(v) else v) for k, v in tc.items()})
+        worst = max(tc, key=lambda s: -np.inf if np.isnan(tc[s]) else tc[s])
+        if tc[worst] > TRANSIENT_THRESHOLD:
+            self.warn_list.append(
+                f"realization {m.realization}: residual transient in {worst} (first kept "
+                f"period differs from the others: statistic {tc[worst]:.1f}, ~1 expected); "
+                "more transient periods are advisable")
+        if abs(m.gain - 1) > GAIN_TOLERANCE:
+            self.warn_list.append(
+                f"realization {m.realization}: logged {self.reference} is {m.gain:.4f} times "
+                "the design's reference (check the channel scale)")
+
+    def quality(self) -> dict:
+        """The ``quality`` dict :func:`load_experiment` would give (warnings issued)."""
+        q: dict = {
+            "realizations": [m.as_dict() for _rz, m in self.order],
+            "transient": self.transient,
+            "transient_threshold": TRANSIENT_THRESHOLD,
+            "dropped": {}, "duplicates": {}, "jitter": {}, "segments": [], "trimmed": {},
+            "max_dropped": 0,
+            "logs": [p.name for p in self.paths],
+            "warnings": list(self.warn_list),
+        }
+        if self.warn:
+            for w in self.warn_list:
+                warnings.warn(w, CubliWarning, stacklevel=3)
+        return q
+
+
+@contextlib.contextmanager
+def experiment_stream(
+    paths: Sequence[str | Path],
+    design: Design | str | Path | None = None,
+    input: str = "u",
+    outputs: Sequence[str] = ("theta_h", "omega_h", "omega_w"),
+    reference: str = "r",
+    warn: bool = True,
+):  # noqa: ANN201 - context manager of ExperimentStream | None
+    """Stream experiment HDF5 files realization by realization, never loading a whole log.
+
+    Yields an :class:`ExperimentStream` for the common clean case -- every log an
+    experiment file, every group exactly one design realization long, each design
+    realization matching exactly one group at its first sample (normalised correlation
+    at least :data:`MATCH_THRESHOLD`) -- else ``None`` (use :func:`load_experiment`,
+    which also words the errors). Only the reference is read in the matching pass, one
+    group at a time; the correlation of a group with every design realization at lag 0
+    comes from the group folded onto one period (the design reference is periodic).
+    """
+    plist = [Path(p) for p in paths]
+    with contextlib.ExitStack() as stack:
+        yield _build_stream(stack, plist, design, input, outputs, reference, warn)
+
+
+def _build_stream(stack: contextlib.ExitStack, plist: list[Path], design, input: str,  # noqa: ANN001
+                  outputs: Sequence[str], reference: str, warn: bool) -> ExperimentStream | None:
+    from .hdf5 import open_experiment
+
+    names = tuple(dict.fromkeys((reference, input, *outputs)))
+    try:
+        kinds = [log_kind(p) for p in plist]
+    except CubliError:
+        return None
+    if not plist or any(k != "experiment" for k in kinds):
+        return None
+    from ..frf import period_spectra
+
+    try:
+        handles = [stack.enter_context(open_experiment(p, names)) for p in plist]
+        dsg = _as_design(design) if design is not None else handles[0].design
+    except CubliError:
+        return None
+    if any(h.design is not dsg and not _same_design(h.design, dsg) for h in handles):
+        return None
+    N, L, R = dsg.samples_per_period, dsg.samples_per_realization, dsg.realizations
+    Pt, P = dsg.transient_periods, dsg.periods
+    h0 = handles[0]
+    per = h0.design_r if h0.design is dsg and h0.design_r is not None else dsg.r()  # (R, N)
+    e_t = (P + Pt) * np.sum(per * per, axis=1)  # (R,)
+    groups, ncc, gain, spectra = [], [], [], []
+    try:
+        for p, h in zip(plist, handles, strict=True):
+            for k, rz in zip(h.keys, h.realizations, strict=True):
+                if any(rz.length(s) != L for s in names):
+                    return None
+                x = rz[reference]
+                # <x, r_full(i)> for every i, from x folded onto one period (einsum: no
+                # BLAS threads, which are slow for these sizes on a loaded machine)
+                c = np.einsum("rn,n->r", per, x.reshape(-1, N).sum(axis=0))
+                e_x = float(np.einsum("i,i->", x, x))
+                ncc.append(c / np.sqrt(e_x * e_t) if e_x > 0 else np.zeros(R))
+                gain.append(c / e_t)
+                groups.append((p, k, rz))
+                spectra.append(period_spectra(x, N, dsg.lines, skip=Pt, periods=P).mean(axis=0))
+    except CubliError:
+        return None
+    ncc_a, gain_a = np.array(ncc), np.array(gain)  # (groups, R)
+    order, ref_spectra = [], []
+    for i in range(R):
+        j = int(np.argmax(ncc_a[:, i]))
+        others = np.delete(ncc_a[:, i], j)
+        if ncc_a[j, i] < MATCH_THRESHOLD or (others.size and others.max() >= MATCH_THRESHOLD):
+            return None
+        p, k, rz = groups[j]
+        order.append((rz, Match(i, j, 0, float(ncc_a[j, i]), float(gain_a[j, i]), None,
+                                f"{p.name}:/realizations/{k}")))
+        ref_spectra.append(spectra[j])
+    if len({m.segment for _rz, m in order}) != R:
+        return None
+    return ExperimentStream(dsg, order, plist, input, outputs, reference, warn,
+                            [h.metadata for h in handles], ref_spectra)
 
 
 # --------------------------------------------------------------------------- inspect

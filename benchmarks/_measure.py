@@ -1,0 +1,64 @@
+"""Shared helpers of the benchmarks: run a job in a fresh subprocess and measure it.
+
+Each job runs in its own ``python`` process so that its peak resident memory is its own
+(``VmHWM`` of ``/proc/self/status``: unlike ``ru_maxrss`` it is not inherited from the
+parent across fork/exec); the process reports its resident memory right after its imports
+too, so the job's own peak is ``peak - after_imports``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+#: Single-threaded BLAS/FFT so that runs are comparable on a shared 2-core machine.
+ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+       "MKL_NUM_THREADS": "1"}
+
+_WRAPPER = """
+import json, sys, time
+{imports}
+def _status_mib(key):
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) / 1024
+base = _status_mib("VmRSS")
+peak0 = _status_mib("VmHWM")
+w, c = time.perf_counter(), time.process_time()
+{body}
+wall, cpu = time.perf_counter() - w, time.process_time() - c
+peak = _status_mib("VmHWM")
+print(json.dumps({{"wall_s": wall, "cpu_s": cpu, "rss_after_imports_mib": base,
+                  "peak_rss_mib": peak, "job_peak_mib": peak - max(base, 0),
+                  "peak_before_job_mib": peak0, "result": globals().get("RESULT")}}))
+"""
+
+
+def run_job(imports: str, body: str, repeat: int = 3) -> dict:
+    """Run ``body`` (after ``imports``) in fresh processes; best wall time of ``repeat``,
+    with the peak memory of that run."""
+    code = _WRAPPER.format(imports=textwrap.dedent(imports),
+                           body=textwrap.dedent(body))
+    best = None
+    for _ in range(repeat):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             env=ENV, check=False)
+        if out.returncode != 0:
+            raise RuntimeError(out.stderr[-2000:])
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+        if best is None or res["wall_s"] < best["wall_s"]:
+            best = res
+    best["repeats"] = repeat
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in best.items()}
+
+
+def machine() -> dict:
+    """What the numbers were measured on."""
+    import platform
+
+    return {"cpus": os.cpu_count(), "python": platform.python_version(),
+            "machine": platform.machine(), "load_avg_1min": round(os.getloadavg()[0], 2)}

@@ -1,0 +1,143 @@
+"""Benchmark: ``estimate`` on a large experiment HDF5 log vs a bare h5py read + numpy rfft.
+
+Run by hand: ``python benchmarks/bench_estimate_hdf5.py [--realizations 40] [--keep DIR]``;
+prints one JSON object.
+
+The log (made here, deterministically, in a temporary directory removed at the end):
+fs = 1 kHz, N = 20 000 samples a period, R = 40 realizations of 1 transient + P = 20
+periods, the five signals r, u, theta_h, omega_h, omega_w as float64 in the brief's
+experiment layout (about 640 MiB). r is the design's random-phase multisine (100 lines,
+0.05 to 5 Hz); u and the outputs are cheap linear filterings of it plus noise.
+
+- ``project``: :func:`cubli_sysid.frf.estimate_logs` on the file (segmentation check,
+  transient check, FRF with noise and total covariances), writing the FRF file.
+- ``baseline``: the same samples read with bare h5py, realization by realization, and each
+  signal transformed with ``numpy.fft.rfft`` over its periods (nothing else).
+
+Each runs in a fresh process (best of 3); peak memory is the process's ``ru_maxrss``
+minus its resident memory after imports. Target: project time <= 2 x baseline; project
+peak <= 2 x one realization's signals + the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import machine, run_job  # noqa: E402
+
+FS, N, P, PT, SIGNALS = 1000.0, 20_000, 20, 1, ("r", "u", "theta_h", "omega_h", "omega_w")
+
+
+def make_log(path: Path, R: int, seed: int = 0) -> dict:
+    """Write the experiment file group by group (never the whole log in memory)."""
+    import h5py
+    from scipy.signal import lfilter
+
+    from cubli_sysid import __version__
+    from cubli_sysid.excitation import Design
+    from cubli_sysid.io.hdf5 import (
+        EXPERIMENT_SCHEMA,
+        SCHEMA_VERSION,
+        SIGNAL_UNITS,
+        write_design_group,
+    )
+
+    rng = np.random.default_rng(seed)
+    lines = np.arange(1, 101)
+    design = Design(fs=FS, samples_per_period=N, periods=P, transient_periods=PT,
+                    lines=lines, amplitudes=np.full(lines.size, np.sqrt(2 * 0.3**2 / 100)),
+                    phases=rng.uniform(0, 2 * np.pi, (R, lines.size)), seed=seed)
+    per = design.r()
+    # plausible dynamics: u a low-passed r, outputs filterings of u (stable, slow poles)
+    a_u, b_u = [1.0, -0.95], [0.05 * 0.9]
+    filt = {"theta_h": ([1e-3, 1e-3], [1.0, -1.98, 0.9802]),
+            "omega_h": ([0.05, -0.05], [1.0, -1.98, 0.9802]),
+            "omega_w": ([0.2], [1.0, -0.995])}
+    with h5py.File(path, "w", track_order=True) as fh:
+        fh.attrs["schema"] = EXPERIMENT_SCHEMA
+        fh.attrs["schema_version"] = SCHEMA_VERSION
+        fh.attrs["fs"] = FS
+        fh.attrs["tool_version"] = __version__
+        fh.attrs["metadata"] = json.dumps({"source": "benchmarks/bench_estimate_hdf5.py"})
+        write_design_group(fh, design)
+        rg = fh.create_group("realizations", track_order=True)
+        for i in range(R):
+            r = np.tile(per[i], P + PT)
+            u = lfilter(b_u, a_u, r) + 0.01 * rng.standard_normal(r.size)
+            sig = {"r": r, "u": u}
+            for name, (b, a) in filt.items():
+                sig[name] = lfilter(b, a, u) + 1e-3 * rng.standard_normal(r.size)
+            g = rg.create_group(str(i), track_order=True)
+            for name in SIGNALS:
+                ds = g.create_dataset(name, data=sig[name])
+                ds.attrs["unit"] = SIGNAL_UNITS[name]
+    return {"realizations": R, "samples_per_period": N, "periods": P,
+            "transient_periods": PT, "lines": int(lines.size), "signals": len(SIGNALS),
+            "file_mib": round(path.stat().st_size / 2**20, 1),
+            "one_realization_signals_mib": round(len(SIGNALS) * (P + PT) * N * 8 / 2**20, 2)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--realizations", type=int, default=40)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--keep", type=Path, default=None, help="directory to keep the log in")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="cubli-bench-")) if args.keep is None else args.keep
+    tmp.mkdir(parents=True, exist_ok=True)
+    try:
+        log = tmp / "large.h5"
+        w = time.perf_counter()
+        info = make_log(log, args.realizations)
+        info["write_s"] = round(time.perf_counter() - w, 2)
+        out = tmp / "frf.h5"
+        project = run_job(
+            "import cubli_sysid.io.hdf5\nimport cubli_sysid.io.ingest\n"
+            "from cubli_sysid.frf import estimate_logs",
+            f"""
+            frf = estimate_logs([{str(log)!r}], output={str(out)!r}, force=True)
+            RESULT = {{"lines": int(frf.lines.size), "R": frf.realizations,
+                       "P": frf.periods}}
+            """, repeat=args.repeat)
+        baseline = run_job(
+            "import h5py\nimport numpy as np",
+            f"""
+            acc = 0.0
+            with h5py.File({str(log)!r}, "r") as fh:
+                rg = fh["realizations"]
+                for k in rg:
+                    for s in {SIGNALS!r}:
+                        x = rg[k][s][()]
+                        X = np.fft.rfft(x.reshape(-1, {N}), axis=-1)
+                        acc += float(X[:, 1].real.sum())
+            RESULT = {{"checksum": acc}}
+            """, repeat=args.repeat)
+        frf_mib = round(out.stat().st_size / 2**20, 3)
+        limit = 2 * info["one_realization_signals_mib"] + frf_mib
+        print(json.dumps({
+            "benchmark": "estimate on a large experiment HDF5 log",
+            "machine": machine(), "log": info, "frf_file_mib": frf_mib,
+            "project": project, "baseline_h5py_read_plus_rfft": baseline,
+            "time_ratio_project_over_baseline": round(project["wall_s"] / baseline["wall_s"],
+                                                      3),
+            "time_target_ratio": 2.0,
+            "memory_limit_mib": round(limit, 2),
+            "memory_ok": project["job_peak_mib"] <= limit,
+            "time_ok": project["wall_s"] <= 2 * baseline["wall_s"],
+        }, indent=2))
+    finally:
+        if args.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,220 @@
+"""Benchmark: ROS 2 MCAP ingest (vectorised decoder) vs the stock ``mcap_ros2`` decoder.
+
+Run by hand: ``python benchmarks/bench_mcap.py [--samples 250000] [--keep DIR]``; prints
+one JSON object.
+
+The log (made here, deterministically, in a temporary directory removed at the end) has
+the simulator's layout (``cubli_sysid.io.mcap_ros2``): /cubli/imu (Imu), /cubli/wheel
+(JointState), /cubli/tilt (Vector3Stamped), /cubli/excitation (JointState) at 1 kHz,
+``--samples`` instants (default 250 000: one million messages), zstd chunks as the
+``mcap`` writer makes them. One message per topic is serialised by mcap_ros2's own
+encoder and stamps/values are patched in with numpy (the pure-Python encoder would take
+~35 s for a million). The excitation is a design of R = 4 realizations (2 transient + 28
+periods of N = 2000 samples) with idle stretches between; u and the outputs are cheap
+linear filterings of r.
+
+- ``project_read_signals``: :func:`cubli_sysid.io.mcap_read.read_signals` (fast path).
+- ``project_estimate``: :func:`cubli_sysid.frf.estimate_logs` on the MCAP end to end.
+- ``stock_read_signals``: the same function with the fast path switched off (the stock
+  mcap_ros2 decoder inside the project's robust scan).
+- ``baseline_mcap_ros2``: the bare stock decoder: ``make_reader(...,
+  DecoderFactory()).iter_decoded_messages()`` picking the five fields.
+
+Each in a fresh process (best of ``--repeat`` for the fast ones, one run for the slow
+stock ones). Target: read_signals >= 10 x faster than the stock decoder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import machine, run_job  # noqa: E402
+
+FS, N, P, PT, R = 1000.0, 2000, 28, 2, 4
+TOPICS = ("/cubli/imu", "/cubli/wheel", "/cubli/tilt", "/cubli/excitation")
+
+
+def make_design():
+    from cubli_sysid.excitation import Design
+
+    rng = np.random.default_rng(7)
+    lines = np.arange(1, 101)
+    return Design(fs=FS, samples_per_period=N, periods=P, transient_periods=PT, lines=lines,
+                  amplitudes=np.full(lines.size, np.sqrt(2 * 0.3**2 / lines.size)),
+                  phases=rng.uniform(0, 2 * np.pi, (R, lines.size)), seed=7)
+
+
+def _template(name: str, msg: dict, sentinels: dict) -> tuple[bytes, dict]:
+    """CDR bytes of ``msg`` and the byte offset of each sentinel value in them."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from cubli_sysid.io.mcap_ros2 import MSGDEFS
+
+    data = serialize_dynamic(name, MSGDEFS[name])[name](msg)
+    where = {}
+    for key, (val, fmt) in sentinels.items():
+        b = np.array([val], dtype=fmt).tobytes()
+        k = data.find(b)
+        assert k >= 0 and data.find(b, k + 1) < 0, key
+        where[key] = (k, fmt)
+    return data, where
+
+
+def make_log(path: Path, n: int, seed: int = 0) -> dict:
+    from mcap.writer import Writer
+    from scipy.signal import lfilter
+
+    from cubli_sysid.io.hdf5 import write_design
+    from cubli_sysid.io.mcap_ros2 import MSGDEFS, TOPIC_TYPES
+
+    rng = np.random.default_rng(seed)
+    design = make_design()
+    L = design.samples_per_realization
+    idle = (n - R * L) // (R + 1)
+    if idle < 10:
+        raise SystemExit(f"--samples must be at least {R * L + 50}")
+    r = np.zeros(n)
+    for i in range(R):
+        a = idle + i * (L + idle)
+        r[a:a + L] = design.r_full(i)
+    u = lfilter([0.05 * 0.9], [1.0, -0.95], r) + 0.01 * rng.standard_normal(n)
+    th = lfilter([1e-3, 1e-3], [1.0, -1.98, 0.9802], u) + 1e-4 * rng.standard_normal(n)
+    wh = lfilter([0.05, -0.05], [1.0, -1.98, 0.9802], u) + 1e-3 * rng.standard_normal(n)
+    ww = lfilter([0.2], [1.0, -0.995], u) + 1e-3 * rng.standard_normal(n)
+    stamp = 1_700_000_000 * 10**9 + np.arange(n, dtype=np.int64) * 1_000_000
+    S1, S2, V1, V2 = 0x7A1B2C3D, 0x6E5F4A3B, 1.234567e-300, 7.654321e-299
+    hdr = {"stamp": {"sec": S1, "nanosec": S2}, "frame_id": "cubli_housing"}
+    z3 = {"x": 0.0, "y": 0.0, "z": 0.0}
+    tmpl = {
+        "/cubli/imu": _template("sensor_msgs/msg/Imu", {
+            "header": hdr, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            "orientation_covariance": [-1.0] + [0.0] * 8,
+            "angular_velocity": {"x": V1, "y": 0.0, "z": 0.0},
+            "angular_velocity_covariance": [1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6],
+            "linear_acceleration": z3, "linear_acceleration_covariance": [-1.0] + [0.0] * 8},
+            {"sec": (S1, "<i4"), "ns": (S2, "<u4"), "v1": (V1, "<f8")}),
+        "/cubli/wheel": _template("sensor_msgs/msg/JointState", {
+            "header": hdr, "name": ["wheel"], "position": [], "velocity": [V1],
+            "effort": [V2]},
+            {"sec": (S1, "<i4"), "ns": (S2, "<u4"), "v1": (V1, "<f8"), "v2": (V2, "<f8")}),
+        "/cubli/tilt": _template("geometry_msgs/msg/Vector3Stamped", {
+            "header": hdr, "vector": {"x": V1, "y": 0.0, "z": 0.0}},
+            {"sec": (S1, "<i4"), "ns": (S2, "<u4"), "v1": (V1, "<f8")}),
+        "/cubli/excitation": _template("sensor_msgs/msg/JointState", {
+            "header": hdr, "name": ["excitation"], "position": [], "velocity": [],
+            "effort": [V1]},
+            {"sec": (S1, "<i4"), "ns": (S2, "<u4"), "v1": (V1, "<f8")}),
+    }
+    values = {"/cubli/imu": {"v1": wh}, "/cubli/wheel": {"v1": ww, "v2": u},
+              "/cubli/tilt": {"v1": th}, "/cubli/excitation": {"v1": r}}
+    payload = {}
+    for topic, (data, where) in tmpl.items():
+        arr = np.tile(np.frombuffer(data, np.uint8), (n, 1))
+        cols = {"sec": stamp // 10**9, "ns": stamp % 10**9, **values[topic]}
+        for key, (off, fmt) in where.items():
+            b = np.asarray(cols[key]).astype(fmt).view(np.uint8).reshape(n, -1)
+            arr[:, off:off + b.shape[1]] = b
+        payload[topic] = arr
+    log_time = (stamp + 200_000).tolist()
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="cubli-sysid benchmark")
+        sid = {name: w.register_schema(name, "ros2msg", text.encode())
+               for name, text in MSGDEFS.items()}
+        cid = {t: w.register_channel(t, "cdr", sid[TOPIC_TYPES[t][0]]) for t in TOPICS}
+        rows = {t: [bytes(row) for row in payload[t]] for t in TOPICS}
+        for k in range(n):
+            lt = log_time[k]
+            for t in TOPICS:
+                w.add_message(cid[t], log_time=lt, data=rows[t][k], publish_time=lt,
+                              sequence=k)
+        w.finish()
+    write_design(path.with_suffix(".design.h5"), design, force=True)
+    return {"messages": 4 * n, "samples_per_topic": n, "file_mib":
+            round(path.stat().st_size / 2**20, 1), "realizations": R,
+            "samples_per_realization": L}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=250_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--keep", type=Path, default=None, help="directory to keep the log in")
+    ap.add_argument("--skip-bare", action="store_true", help="skip the bare decoder run")
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="cubli-bench-")) if args.keep is None else args.keep
+    tmp.mkdir(parents=True, exist_ok=True)
+    try:
+        log = tmp / "large.mcap"
+        w = time.perf_counter()
+        info = make_log(log, args.samples)
+        info["write_s"] = round(time.perf_counter() - w, 2)
+        design = log.with_suffix(".design.h5")
+        imports = ("import cubli_sysid.io.mcap_read as mr\nimport cubli_sysid.io.mcap_fast\n"
+                   "import cubli_sysid.io.ingest\nimport cubli_sysid.io.hdf5\n"
+                   "from cubli_sysid.io.channels import default_channel_map\n"
+                   "import mcap.reader, mcap_ros2.decoder, zstandard\n")
+        fast = run_job(imports, f"""
+            sig = mr.read_signals([{str(log)!r}], default_channel_map())
+            import hashlib
+            RESULT = {{s: [int(v.values.size), hashlib.sha256(v.values.tobytes()
+                       + v.t_ns.tobytes()).hexdigest()[:16]] for s, v in sig.items()}}
+            """, repeat=args.repeat)
+        est = run_job(imports + "from cubli_sysid.frf import estimate_logs\n", f"""
+            frf = estimate_logs([{str(log)!r}], design={str(design)!r})
+            RESULT = {{"R": frf.realizations, "P": frf.periods, "lines": int(frf.lines.size)}}
+            """, repeat=args.repeat)
+        stock = run_job(imports, f"""
+            import cubli_sysid.io.mcap_fast as mf
+            mf.read_signals_fast = lambda *a, **k: None
+            sig = mr.read_signals([{str(log)!r}], default_channel_map())
+            import hashlib
+            RESULT = {{s: [int(v.values.size), hashlib.sha256(v.values.tobytes()
+                       + v.t_ns.tobytes()).hexdigest()[:16]] for s, v in sig.items()}}
+            """, repeat=1)
+        out = {"benchmark": "ROS 2 MCAP ingest", "machine": machine(), "log": info,
+               "project_read_signals": fast, "project_estimate": est,
+               "stock_read_signals": stock,
+               "bit_identical_to_stock": fast["result"] == stock["result"],
+               "speedup_read_signals": round(stock["wall_s"] / fast["wall_s"], 1),
+               "messages_per_s_fast": round(info["messages"] / fast["wall_s"]),
+               "messages_per_s_stock": round(info["messages"] / stock["wall_s"])}
+        if not args.skip_bare:
+            bare = run_job(imports, f"""
+                from mcap_ros2.decoder import DecoderFactory
+                vals = {{t: [] for t in {TOPICS!r}}}
+                with open({str(log)!r}, "rb") as fh:
+                    rd = mcap.reader.make_reader(fh, decoder_factories=[DecoderFactory()])
+                    for _s, ch, msg, dec in rd.iter_decoded_messages(log_time_order=False):
+                        st = dec.header.stamp
+                        t = st.sec * 1_000_000_000 + st.nanosec
+                        if ch.topic == "/cubli/imu":
+                            vals[ch.topic].append((t, dec.angular_velocity.x))
+                        elif ch.topic == "/cubli/wheel":
+                            vals[ch.topic].append((t, dec.velocity[0], dec.effort[0]))
+                        elif ch.topic == "/cubli/tilt":
+                            vals[ch.topic].append((t, dec.vector.x))
+                        else:
+                            vals[ch.topic].append((t, dec.effort[0]))
+                RESULT = {{t: len(v) for t, v in vals.items()}}
+                """, repeat=1)
+            out["baseline_bare_mcap_ros2"] = bare
+            out["speedup_vs_bare_decoder"] = round(bare["wall_s"] / fast["wall_s"], 1)
+        out["target_speedup"] = 10
+        print(json.dumps(out, indent=2))
+    finally:
+        if args.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
