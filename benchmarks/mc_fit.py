@@ -22,10 +22,19 @@ With friction the fitted C_w is the best linear approximation's damping (viscous
 the equivalent damping of the Coulomb torque), so bias against the plant's C_w is
 expected and reported only for information; the check is on the scatter.
 
+With ``--validation`` it measures the verdict instead (:func:`run_validation`): the
+fraction of "model error" verdicts of the default fit, the false-alarm rate when the
+plant has no input delay and the power when it has one (``--delay``, fitted without
+``--delay``), next to the fraction with the exact-model ``z > 3`` (the verdict without
+the nonlinear-distortion allowance).
+
 Run by hand::
 
     python benchmarks/mc_fit.py --runs 100            # about 3 minutes on one core
     python benchmarks/mc_fit.py --runs 50 --coulomb 0  # one case
+    python benchmarks/mc_fit.py --validation --runs 200 --seed 50000   # about 7 min
+    python benchmarks/mc_fit.py --validation --runs 40 --coulomb 0.0006 \
+        --delay 0.001 --delay 0.02 --seed 70000       # power against an input delay
 """
 
 from __future__ import annotations
@@ -126,15 +135,75 @@ def run_case(runs: int, coulomb: float, seed0: int = 10_000, design_seed: int = 
     return out
 
 
+def run_validation(runs: int, coulomb: float, delay: float = 0.0, seed0: int = 50_000,
+                   realizations: int = 4) -> dict:
+    """Rates of the cost-validation verdict of the default fit (3 outputs, noise
+    weighting, no --delay) over ``runs`` experiments of the nonlinear simulator with
+    Coulomb torque ``coulomb`` [N m] and plant input delay ``delay`` [s].
+
+    With ``delay = 0`` the model class holds (up to the linearisation of the friction)
+    and the "model error" fraction is the false-alarm rate; with a delay it is the power.
+    Returns the fractions of "model error" verdicts, of exact-model ``z > 3`` (the
+    verdict without the nonlinear allowance), of significant ``z`` tolerated as below the
+    nonlinear-distortion level, and quantiles of ``z`` and ``z_nl``."""
+    settings = SimSettings(coulomb=coulomb, delay=delay)
+    z, znl, verdict, within, ratio, excess, allow = [], [], [], [], [], [], []
+    for i in range(runs):
+        design = design_multisine(seed=1 + seed0 + i, realizations=realizations)
+        sim = simulate_edge(design, TRUE, settings=settings, seed=seed0 + i)
+        frf = estimate_frf(design, sim.experiment.realizations)
+        res = fit_frf(frf, n_starts=1)
+        v = res.validation
+        z.append(v["z"])
+        znl.append(v["z_nonlinear"])
+        verdict.append(res.verdict == "model error")
+        within.append(v["within_nonlinear"])
+        ratio.append(res.cost / res.expected_cost)
+        excess.append(res.cost - res.expected_cost)
+        allow.append(v["allowance"])
+    z, znl = np.array(z), np.array(znl)
+    return {
+        "runs": runs,
+        "coulomb": coulomb,
+        "delay": delay,
+        "realizations": realizations,
+        "model_error_fraction": float(np.mean(verdict)),
+        "model_error_count": int(np.sum(verdict)),
+        "exact_z_over_3_fraction": float(np.mean(z > 3)),
+        "tolerated_fraction": float(np.mean(within)),
+        "cost_ratio_mean": float(np.mean(ratio)),
+        "excess_cost_mean": float(np.mean(excess)),
+        "excess_cost_std": float(np.std(excess, ddof=1)),
+        "allowance_mean": float(np.mean(allow)),
+        "z_mean": float(z.mean()),
+        "z_std": float(z.std(ddof=1)),
+        "z_quantiles_50_90_99": [float(q) for q in np.quantile(z, [0.5, 0.9, 0.99])],
+        "z_nl_quantiles_50_90_99": [float(q) for q in np.quantile(znl, [0.5, 0.9, 0.99])],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100, help="experiments per case (>= 50)")
     ap.add_argument("--coulomb", type=float, action="append",
                     help="Coulomb torque(s) [N m] (default: 0 and the simulator default)")
     ap.add_argument("--seed", type=int, default=10_000, help="seed of the first experiment")
+    ap.add_argument("--validation", action="store_true",
+                    help="verdict rates instead: false alarms (no delay) and power (delay)")
+    ap.add_argument("--delay", type=float, action="append",
+                    help="with --validation: plant input delay(s) [s] (default 0)")
+    ap.add_argument("--realizations", type=int, default=4, help="with --validation: R")
     args = ap.parse_args(argv)
     cases = args.coulomb if args.coulomb else [0.0, SimSettings().coulomb]
     t0 = time.time()
+    if args.validation:
+        out = {"benchmark": "mc_fit --validation", "true": TRUE.as_dict(), "cases": [
+            run_validation(args.runs, cc, dl, seed0=args.seed, realizations=args.realizations)
+            for cc in cases for dl in (args.delay or [0.0])]}
+        out["seconds"] = round(time.time() - t0, 1)
+        json.dump(out, sys.stdout, indent=1)
+        print()
+        return 0
     result = {"benchmark": "mc_fit", "runs": args.runs, "true": TRUE.as_dict(),
               "nominal": NOM.as_dict(), "cases": {}}
     for cc in cases:

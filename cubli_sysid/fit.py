@@ -27,6 +27,11 @@ Weightings (``weight=``):
     covariance of several outputs from ``R = 4`` realizations (3 degrees of freedom) is
     singular or has no finite inverse mean, so it is never used as a weight.
 
+Validation (:func:`cost_validation`): ``z = (V - E{V}) / std`` for an exact model; when
+nonlinear distortions are significant a significant ``z`` is a "model error" only if the
+excess also exceeds the distortions' share of ``E{V}`` (a linear model cannot represent
+the best linear approximation of a nonlinear closed loop exactly; ``docs/fit.md``).
+
 Physical parameters are optimised in log coordinates (they stay positive), the delay
 ``tau`` linearly with a lower bound 0; :func:`scipy.optimize.least_squares` minimises the
 whitened residuals ``L_k^{-1} e_k`` (``C_k = L_k L_k^H`` the weighting covariance) from
@@ -45,6 +50,7 @@ from typing import Any
 
 import numpy as np
 import scipy.optimize
+import scipy.stats
 
 from . import models
 from .errors import CubliError
@@ -58,7 +64,8 @@ WEIGHTS: tuple[str, ...] = ("auto", "total", "noise")
 #: Schema of the fit JSON.
 SCHEMA = "cubli-sysid/fit"
 SCHEMA_VERSION = 1
-#: Standardised cost excess ``(V - E{V}) / std`` above which the verdict is "model error".
+#: Standardised cost excess ``(V - E{V}) / std`` above which the verdict is "model error"
+#: (with nonlinear distortions also the excess over their allowance: :func:`cost_validation`).
 VERDICT_Z = 3.0
 #: Covariance methods accepted by :func:`fit_frf`.
 UNCERTAINTY: tuple[str, ...] = ("auto", "lines", "realizations")
@@ -123,7 +130,7 @@ class FitResult:
         ``V_ML`` at the optimum, its expectation and standard deviation for a correct
         model under the weighting used.
     verdict : str
-        ``"consistent"`` or ``"model error"``.
+        ``"consistent"`` or ``"model error"`` (see :func:`cost_validation`).
     outputs : tuple of str
     lines : ndarray of int
     f : ndarray [Hz]
@@ -139,6 +146,11 @@ class FitResult:
         Start index, final cost and status of every start tried.
     warnings : list of str
         Poorly determined parameters, non-convergence.
+    uncertainty : dict
+        Covariance method and the alternatives (see :func:`fit_frf`).
+    validation : dict
+        ``z``, ``z_nonlinear``, nonlinear allowance and verdict detail
+        (:func:`cost_validation`).
     frf_file, frf_sha256 : str or None
     """
 
@@ -166,6 +178,7 @@ class FitResult:
     starts: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     uncertainty: dict = field(default_factory=dict)
+    validation: dict = field(default_factory=dict)
     frf_file: str | None = None
     frf_sha256: str | None = None
 
@@ -241,6 +254,8 @@ class FitResult:
             "cost_std": _num(self.cost_std),
             "cost_z": _num(self.cost_z),
             "verdict": self.verdict,
+            "validation": {k: (_num(v) if isinstance(v, float) else v)
+                           for k, v in self.validation.items()},
             "outputs": list(self.outputs),
             "lines": [int(k) for k in self.lines],
             "f": [float(x) for x in self.f],
@@ -466,6 +481,102 @@ def nonlinear_ratio(frf: FRFData, rows: Sequence[int]) -> tuple[float, float]:
     mean = d2 / (d2 - 2)
     var = 2 * d2**2 * (d1 + d2 - 2) / (d1 * (d2 - 2) ** 2 * (d2 - 4))
     return ratio, float(mean + 4 * math.sqrt(var / frf.f.size))
+
+
+def cost_validation(
+    frf: FRFData, rows: Sequence[int], weighting: Weighting, Linv: np.ndarray, cost: float,
+    expected: float, cost_std: float, nl_ratio: float, nl_limit: float,
+) -> dict[str, Any]:
+    """The model-validation verdict from the cost, and where a model error sits relative
+    to the nonlinear distortions.
+
+    ``z = (V - E{V}) / std`` tests the hypothesis that the model *is* the best linear
+    approximation (BLA) of the plant; the verdict is "model error" when ``z`` exceeds
+    :data:`VERDICT_Z`. With nonlinear distortions a linear model of the physical form
+    generally cannot represent the BLA exactly (wheel Coulomb friction in the closed
+    loop: the excess cost grows in proportion to R, see ``docs/fit.md``): such a model
+    error is real and biases the parameters by up to about their std, so it is reported,
+    never hidden. To tell it from a gross error, the excess is compared with the share of
+    the expected cost due to the stochastic nonlinear distortions (significant when
+    ``nl_ratio > nl_limit``, :func:`nonlinear_ratio`),
+    ``A = E{V} (1 - T_noise / T_total)`` with ``T_x = sum_k tr(W_k X_k)`` over the noise
+    and the total covariance (for sample-variance weights ``T_noise`` is scaled by the
+    unbiasing ``(M-1)/M``). ``A`` is estimated from the same ``R - 1`` dof total
+    covariances as ``E{V}`` and scales with it, so the spread at that boundary is taken
+    as ``std (1 + A / E{V})``::
+
+        z_nl = (V - E{V} - A) / (std (1 + A / E{V}))
+
+    Without significant distortions ``A = 0`` and ``z_nl = z``. A "model error" with
+    ``z_nl <= VERDICT_Z`` is flagged ``within_nonlinear``: an error no larger than the
+    FRF's own nonlinear-distortion level (the detail says so).
+
+    Parameters
+    ----------
+    frf : FRFData
+    rows : sequence of int
+        Fitted FRF rows.
+    weighting : Weighting
+    Linv : ndarray, shape (F, ny, ny), complex
+        Inverse Cholesky factors of the weighting covariances.
+    cost, expected, cost_std : float
+        ``V`` at the optimum, its exact-model expectation and standard deviation.
+    nl_ratio, nl_limit : float
+        From :func:`nonlinear_ratio`.
+
+    Returns
+    -------
+    dict
+        ``z``, ``z_nonlinear``, ``nonlinear``, ``nonlinear_share``, ``allowance``,
+        ``within_nonlinear`` (significant ``z`` tolerated), ``verdict``, ``detail``.
+    """
+    rows = list(rows)
+
+    def _ratio(a: float, b: float) -> float:  # a zero spread: +-inf (or nan for 0/0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return float(np.float64(a) / np.float64(b))
+
+    z = _ratio(cost - expected, cost_std)
+    nonlinear = bool(nl_ratio > nl_limit)
+    share = 0.0
+    if nonlinear:
+        if weighting.key == "noise":
+            N = frf.cov_noise[:, rows][:, :, rows]
+            t_noise = float(np.sum(np.real(np.einsum(
+                "fij,fjk,fik->f", Linv, N, np.conj(Linv)))))
+        else:
+            M = weighting.dof
+            t_noise = float(np.sum(frf.var_noise[rows] / frf.var_total[rows])) * (M - 1) / M
+        t_total = float(np.sum(np.real(np.einsum("fii->f", weighting.S_white))))
+        share = min(1.0, max(0.0, 1.0 - t_noise / t_total)) if t_total > 0 else 0.0
+    allowance = share * max(expected, 0.0)
+    z_nl = _ratio(cost - expected - allowance, cost_std * (1.0 + share))
+    error = bool(z > VERDICT_Z)
+    within = bool(error and nonlinear and not z_nl > VERDICT_Z)
+    if within:
+        detail = (f"model error below the nonlinear-distortion level: the cost exceeds its "
+                  f"exact-model expectation by {z:.1f} std, but by less than the share "
+                  f"{allowance:.4g} of the expected cost due to nonlinear distortions "
+                  f"(z_nl = {z_nl:.1f}); the linear model does not represent the best "
+                  "linear approximation of this nonlinear plant exactly, so the parameters "
+                  "can be biased by about their std")
+    elif error:
+        detail = (f"model error: the cost exceeds its expectation by {z:.1f} std"
+                  + (f" and the nonlinear-distortion allowance {allowance:.4g} by "
+                     f"{z_nl:.1f} std" if nonlinear else ""))
+    else:
+        detail = f"consistent: the cost is within {VERDICT_Z:g} std of its expectation"
+    return {
+        "z": float(z),
+        "z_nonlinear": float(z_nl),
+        "threshold": VERDICT_Z,
+        "nonlinear": nonlinear,
+        "nonlinear_share": float(share),
+        "allowance": float(allowance),
+        "within_nonlinear": within,
+        "verdict": "model error" if error else "consistent",
+        "detail": detail,
+    }
 
 
 def _check_variances(frf: FRFData, rows: Sequence[int]) -> None:
@@ -726,15 +837,25 @@ def fit_frf(
     if method == "auto":
         method = ("realizations" if (weighting.key == "noise" and cov_real is not None
                                      and nl_ratio > nl_limit) else "lines")
-    cov = cov_real if method == "realizations" else cov_lines
+    cov = cov_lines
+    if method == "realizations":
+        # variances from the scatter of the R realizations (they hold the distortions),
+        # correlations from the lines: an R - 1 dof sample covariance of n > R - 1
+        # parameters is singular and would claim some combinations known exactly
+        d = np.sqrt(np.clip(np.diag(cov_real), 0.0, None))
+        dl = np.sqrt(np.clip(np.diag(cov_lines), 0.0, None))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            corr = cov_lines / np.outer(dl, dl)
+        cov = np.outer(d, d) * np.where(np.isfinite(corr), corr, 0.0)
     if method == "realizations" and weighting.key == "noise":
         # the fit removes the part of the error in the span of the Jacobian: its size
         # from the same realization-level covariance, E ||P e||^2 = tr(H cov)
         expected = trace_total - float(np.trace(H @ cov_real))
     std = {name: float(math.sqrt(cov[i, i])) if cov[i, i] >= 0 else float("nan")
            for i, name in enumerate(free_t)}
-    z = (cost - expected) / cost_std
-    verdict = "consistent" if z <= VERDICT_Z else "model error"
+    validation = cost_validation(frf, rows, weighting, prob.Linv, cost, float(expected),
+                                 cost_std, nl_ratio, nl_limit)
+    verdict = validation["verdict"]
 
     at_bound = [name for name, xi, lo, hi in zip(free_t, res.x, lb, ub, strict=True)
                 if xi <= lo + 1e-6 or xi >= hi - 1e-6]
@@ -767,6 +888,8 @@ def fit_frf(
             "the per-line uncertainty may be off when the distortions are correlated over "
             "the lines"
         )
+    if validation["within_nonlinear"]:
+        warnings_.append(validation["detail"])
     if not converged:
         warnings_.append("the optimiser did not converge; the values are the best found")
     def _stds(c):
@@ -777,6 +900,8 @@ def fit_frf(
         "method": method,
         "requested": uncertainty,
         "dof": (int(frf.realizations) - 1) if method == "realizations" else None,
+        "t95": _num(float(scipy.stats.t.ppf(0.975, int(frf.realizations) - 1))
+                    if method == "realizations" else 1.959963984540054),
         "nonlinear_ratio": _num(nl_ratio),
         "nonlinear_limit": _num(nl_limit),
         "std_lines": _stds(cov_lines),
@@ -814,7 +939,8 @@ def fit_frf(
         outputs=out_names, lines=np.asarray(frf.lines), f=np.asarray(frf.f), fs=float(frf.fs),
         G_hat=frf.G[rows], G_model=G_model, residual_var=rv, converged=converged,
         message=message, weighting=weighting, settings=settings, starts=runs,
-        warnings=warnings_, uncertainty=unc, frf_file=frf_file, frf_sha256=frf_sha256,
+        warnings=warnings_, uncertainty=unc, validation=validation, frf_file=frf_file,
+        frf_sha256=frf_sha256,
     )
 
 
@@ -992,6 +1118,7 @@ __all__ = [
     "DEFAULT_FREE",
     "WEIGHTS",
     "FitResult",
+    "cost_validation",
     "Weighting",
     "fit_frf",
     "make_weighting",

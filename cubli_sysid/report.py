@@ -532,13 +532,28 @@ def _linear_truth(experiment, truth: Mapping[str, float]) -> dict[str, float]:
     return vals if any(vals.get(k) != truth.get(k) for k in ("C_w", "C_c")) else {}
 
 
+def _t95_text(fit: Mapping) -> str:
+    unc = fit.get("uncertainty") if isinstance(fit.get("uncertainty"), Mapping) else {}
+    t95, dof, method = unc.get("t95"), unc.get("dof"), unc.get("method")
+    if not isinstance(t95, int | float) or isinstance(t95, bool):
+        return ""
+    if dof:
+        return (f"The std come from the scatter of the {int(dof) + 1} realizations "
+                f"({method}; {int(dof)} degrees of freedom), so a 95 % interval is "
+                f"+-{_num(t95, 3)} std (Student t), as in the '95 % +-' column.")
+    return "A 95 % interval is +-1.96 std ('95 % +-' column)."
+
+
 def _param_table(fit: Mapping, truth: Mapping[str, float],
                  linear: Mapping[str, float] | None = None) -> Table:
     params = fit["parameters"]
     order = [n for n in PARAM_INFO if n in params] + [n for n in params if n not in PARAM_INFO]
     nominal_all = NOMINAL.as_dict()
-    head = ["name", "free", "value", "std", "rel. std", "nominal", "change", "change/std",
-            "unit"]
+    unc = fit.get("uncertainty") if isinstance(fit.get("uncertainty"), Mapping) else {}
+    t95 = unc.get("t95")
+    t95 = float(t95) if isinstance(t95, int | float) and not isinstance(t95, bool) else None
+    head = ["name", "free", "value", "std"] + (["95 % +-"] if t95 else []) + [
+        "rel. std", "nominal", "change", "change/std", "unit"]
     if truth:
         head += ["truth", "(value-truth)/std"]
     if linear:
@@ -555,8 +570,11 @@ def _param_table(fit: Mapping, truth: Mapping[str, float],
         change = (v - nom) / nom if nom not in (None, 0) else None
         zs = (v - nom) / std if std not in (None, 0) and nom is not None else None
         row = [name, "free" if free else "fixed", _num(v), _num(std) if std is not None else
-               "fixed" if not free else "–", _pct(rel).lstrip("+") if rel is not None else "–",
-               _num(nom), _pct(change), _num(zs, 3), unit]
+               "fixed" if not free else "–"]
+        if t95:
+            row.append(_num(t95 * std) if std is not None else "–")
+        row += [_pct(rel).lstrip("+") if rel is not None else "–",
+                _num(nom), _pct(change), _num(zs, 3), unit]
         if truth:
             t = truth.get(name)
             row += [_num(t), _num((v - t) / std, 3)
@@ -782,6 +800,10 @@ def build_report(
         if str(fit.get("verdict", "")).lower() == "model error":
             warns.append("cost validation: model error (the cost is far above its "
                          "expectation for a correct model)")
+        for w in fit.get("warnings") or []:
+            warns.append(f"fit: {_value_text(w)}")
+        if t95_text := _t95_text(fit):
+            fit_paras.append(t95_text)
         if truth:
             fit_paras.append("The experiment records the simulator's true parameters; they "
                              "are shown beside the estimates.")

@@ -19,6 +19,10 @@ def test_demo_runs_end_to_end_and_finds_the_truth(cli, tmp_path):
     html = (out / "report.html").read_text()
     assert "Realizations found in the logs" in html and "experiment.mcap" in html
     assert html.count("UTC</td>") == 4  # each realization's start time in the log
+    text = __import__("html").unescape(html)
+    assert "95 % +-" in text  # intervals with the uncertainty's own dof
+    for w in json.loads((out / "fit.json").read_text()).get("warnings", []):
+        assert f"fit: {w}"[:60] in text  # the fit's warnings reach the report
     fit = json.loads((out / "fit.json").read_text())
     from cubli_sysid.io.hdf5 import read_experiment
 

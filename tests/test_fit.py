@@ -272,8 +272,10 @@ def test_json_contract_round_trip(frf, tmp_path):
     np.testing.assert_allclose(np.diag(C), 1.0)
     for key in ("cost", "expected_cost", "cost_std", "verdict", "outputs", "lines", "f",
                 "converged", "message", "weight", "settings", "frf_file", "frf_sha256",
-                "tool_version", "model"):
+                "tool_version", "model", "validation"):
         assert key in doc, key
+    assert doc["validation"]["verdict"] == doc["verdict"]
+    assert doc["validation"]["z"] == pytest.approx(doc["cost_z"])
     nr = np.array(doc["residuals"]["normalized_re"]) + 1j * np.array(
         doc["residuals"]["normalized_im"])
     assert nr.shape == (3, frf.f.size)
@@ -298,11 +300,62 @@ def test_model_error_detected():
     assert res.verdict == "model error" and res.cost_z > 3
 
 
+def _frf_distorted(tau: float, scales) -> FRFData:
+    """Exact-model FRF of a plant with input delay ``tau`` (not fitted: a model error),
+    noise covariance of ~1 % and a total covariance of ``D C_n D``, ``D = diag(sqrt
+    (scales))``: scales well above 1 are what stochastic nonlinear distortions do."""
+    base = exact_frf()
+    d = np.sqrt(np.asarray(scales, dtype=float))
+    Ct = base.cov_noise * np.outer(d, d)[None]
+    G = models.frf_sampled(TRUE.replace(tau=tau), base.f, FS)
+    return FRFData(**{**base.__dict__, "G": G, "cov_total": Ct,
+                      "var_total": np.real(np.einsum("fii->if", Ct))})
+
+
+def test_small_model_error_tolerated_only_below_nonlinear_level():
+    """An unfitted 1 ms delay: with distortions (total = 1.5..4.5 x noise) its excess cost
+    is significant (z > 3) but below the distortions' share of E V: a "model error"
+    flagged as within the nonlinear level, with a warning; without distortions (total ~
+    noise) the same error is a plain "model error"; a 2 ms delay is beyond the
+    nonlinear level."""
+    frf = _frf_distorted(1e-3, [1.5, 3.0, 4.5])
+    nl = fit_frf(frf, n_starts=1)
+    # the allowance is E V (1 - T_noise / T_total), traces of W_k C_k in plain loops
+    t_noise = t_total = 0.0
+    for k in range(frf.f.size):
+        W = np.linalg.inv(frf.cov_noise[k])
+        t_noise += np.real(np.trace(W @ frf.cov_noise[k]))
+        t_total += np.real(np.trace(W @ frf.cov_total[k]))
+    v = nl.validation
+    assert v["nonlinear"] and t_noise == pytest.approx(3 * frf.f.size)
+    assert v["nonlinear_share"] == pytest.approx(1 - t_noise / t_total, rel=1e-9)
+    assert v["allowance"] == pytest.approx(nl.expected_cost * (1 - t_noise / t_total),
+                                           rel=1e-9)
+    z_nl = (nl.cost - nl.expected_cost - v["allowance"]) / (
+        nl.cost_std * (1 + v["nonlinear_share"]))
+    assert v["z_nonlinear"] == pytest.approx(z_nl, rel=1e-9)
+    assert v["z"] == pytest.approx(nl.cost_z, rel=1e-12)
+    assert nl.cost_z > 3 and v["z_nonlinear"] < 3
+    assert nl.verdict == "model error" and nl.validation["within_nonlinear"]
+    assert any("below the nonlinear-distortion level" in w for w in nl.warnings)
+    doc = nl.to_json_dict()
+    assert doc["validation"]["within_nonlinear"] is True
+    assert doc["validation"]["verdict"] == doc["verdict"] == "model error"
+    lin = fit_frf(_frf_distorted(1e-3, [0.8, 1.0, 1.2]), n_starts=1)
+    assert not lin.validation["nonlinear"] and lin.validation["allowance"] == 0.0
+    assert lin.verdict == "model error" and not lin.validation["within_nonlinear"]
+    big = fit_frf(_frf_distorted(2e-3, [1.5, 3.0, 4.5]), n_starts=1)
+    assert big.verdict == "model error" and big.validation["z_nonlinear"] > 3
+    assert not big.validation["within_nonlinear"]
+
+
 def test_realization_level_covariance_is_parameter_scatter():
     """Per-realization FRFs that are exact models of slightly different parameters (a
     parameter-like error, fully correlated over the lines): the realization-level
-    covariance is the sample covariance of those parameters over R, and auto picks it
-    once the total variance clearly exceeds the noise variance."""
+    variances are those of the sample covariance of those parameters over R, and auto
+    picks them once the total variance clearly exceeds the noise variance. That R - 1 = 3
+    dof sample covariance of 4 parameters is singular, so the correlations come from the
+    lines (the published covariance stays positive definite)."""
     rng = np.random.default_rng(7)
     base = exact_frf(rel_sd=0.001)
     R, free = 4, DEFAULT_FREE
@@ -315,10 +368,16 @@ def test_realization_level_covariance_is_parameter_scatter():
     res = fit_frf(frf, n_starts=1)
     assert res.uncertainty["method"] == "realizations"
     expected = np.cov(thetas.T) / R
-    np.testing.assert_allclose(res.covariance, expected, rtol=0.02,
-                               atol=0.02 * np.abs(expected).max())
+    np.testing.assert_allclose(np.diag(res.covariance), np.diag(expected), rtol=0.02)
+    assert np.linalg.matrix_rank(expected) == R - 1  # the raw scatter: singular
+    assert np.min(np.linalg.eigvalsh(res.covariance)) > 0
     lines = fit_frf(frf, n_starts=1, uncertainty="lines")
     assert lines.uncertainty["method"] == "lines"
+    d_r, d_l = np.sqrt(np.diag(res.covariance)), np.sqrt(np.diag(lines.covariance))
+    np.testing.assert_allclose(res.covariance / np.outer(d_r, d_r),
+                               lines.covariance / np.outer(d_l, d_l), atol=1e-12)
+    assert res.uncertainty["dof"] == R - 1
+    assert res.uncertainty["t95"] == pytest.approx(3.182446305284263)  # t(0.975, 3)
     assert lines.std != res.std
 
 
@@ -362,3 +421,23 @@ def test_monte_carlo_std_and_cost(coulomb):
         assert abs(r["cost_ratio"] - 1) < 0.10, (cfg, r["cost_ratio"])
         assert r["converged_fraction"] == 1.0
         assert math.isfinite(r["cost_std_empirical"])
+
+
+@pytest.mark.slow
+def test_monte_carlo_verdict_false_alarms_and_power():
+    """Verdict rates with the real simulator (benchmarks/mc_fit.py --validation): false
+    alarms with and without Coulomb friction, and the power against an unfitted input
+    delay of one sample. Measured (docs/fit.md): without friction 1/200 "model error";
+    with friction 6 % "model error", none of them beyond the nonlinear-distortion level;
+    every 1-sample delay is flagged beyond it. The bounds allow a true rate of about
+    0.5 % (P(more than 3 of 100) is then 0.2 %)."""
+    mc = _load_benchmark()
+    clean = mc.run_validation(100, 0.0, seed0=40_000)
+    assert clean["model_error_count"] <= 3, clean  # a correct model: false alarms only
+    fric = mc.run_validation(100, 6e-4, seed0=40_000)
+    # friction: the linear model's small real error is flagged in a few per cent of the
+    # runs, always as within the nonlinear-distortion level, never beyond it
+    beyond = fric["model_error_count"] - round(fric["tolerated_fraction"] * fric["runs"])
+    assert beyond <= 3, fric
+    delayed = mc.run_validation(20, 6e-4, delay=0.02, seed0=40_000)
+    assert delayed["model_error_fraction"] == 1.0 and delayed["tolerated_fraction"] == 0.0

@@ -531,3 +531,17 @@ def test_end_to_end_report_model_overlay_matches_the_data(cli, tmp_path):
     repro = dict(c.section("reproducibility").tables[0].rows)
     assert "simulation seed" in repro
     assert not any("another FRF" in w for w in c.warnings)
+
+
+def test_fit_warnings_and_t_intervals_reach_the_report(files, tmp_path):
+    doc = make_fit(TRUE)
+    doc["warnings"] = ["C_w, Theta_w poorly determined from omega_h"]
+    doc["uncertainty"] = {"method": "realizations", "dof": 3, "t95": 3.182446305284263}
+    (tmp_path / "fit.json").write_text(json.dumps(doc))
+    c = report.collect_report(files / "frf.h5", tmp_path / "fit.json")
+    assert any(w == "fit: C_w, Theta_w poorly determined from omega_h" for w in c.warnings)
+    table = next(t for s in c.sections for t in s.tables if t.key == "parameters")
+    col = table.header.index("95 % +-")
+    row = next(r for r in table.rows if r[0] == "Theta")
+    std = doc["parameters"]["Theta"]["std"]
+    assert float(row[col]) == pytest.approx(3.182446305284263 * std, rel=1e-3)
