@@ -27,6 +27,8 @@ def _parse_fix(items: list[str]) -> dict[str, float]:
             name, sep, value = part.partition("=")
             if not sep or not name.strip():
                 raise CubliError(f"--fix: expected NAME=VALUE, got {part!r}")
+            if name.strip() in fixed:
+                raise CubliError(f"--fix: {name.strip()} is given twice")
             try:
                 fixed[name.strip()] = float(value)
             except ValueError:
@@ -85,12 +87,16 @@ def fit(
     for col in ("parameter", "value", "std", "rel. std", "unit", "nominal", "change"):
         table.add_column(col, justify="left" if col in ("parameter", "unit") else "right",
                          no_wrap=True)
+    at_bound = set(result.at_bound)
     for row in result.table():
+        bound = row["name"] in at_bound
         table.add_row(
             row["name"],
-            _fmt(row["value"]),
-            _fmt(row["std"], ".3g") if row["free"] else "fixed",
-            "-" if row["rel_std"] is None else f"{100 * row['rel_std']:.3g} %",
+            ("0" if row["name"] == "tau" and abs(row["value"]) < 1e-12 else
+             _fmt(row["value"])) + (" (at bound)" if bound else ""),
+            "-" if bound else _fmt(row["std"], ".3g") if row["free"] else "fixed",
+            "-" if row["rel_std"] is None or bound or abs(row["value"]) < 1e-12
+            else f"{100 * row['rel_std']:.3g} %",
             row["unit"],
             _fmt(row["nominal"]),
             "-" if row["change"] is None else f"{100 * row['change']:+.1f} %",

@@ -25,7 +25,7 @@ def simulate(
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     coulomb: float | None = typer.Option(
         None, "--coulomb",
-        help="Wheel Coulomb friction torque [N m] (default 6e-4, or C_c of --params)."),
+        help="Wheel Coulomb friction torque [N m] (default: C_c of --params, else 6e-4)."),
     input_noise: float | None = typer.Option(
         None, "--input-noise", help="Std of the applied-current noise [A] (default 0.02)."),
     gyro_noise: float | None = typer.Option(
@@ -46,11 +46,13 @@ def simulate(
     mode: str = typer.Option(
         "edge", "--mode",
         help="edge: one edge, 1 input (default); corner: the 3D Cubli on its corner."),
-    duration: float = typer.Option(
-        10.0, "--duration", help="corner mode without a design: simulated time [s]."),
-    offset_deg: str = typer.Option(
-        "2,0", "--offset-deg",
-        help="corner mode: initial pitch,roll offset from the equilibrium [deg]."),
+    duration: float | None = typer.Option(
+        None, "--duration",
+        help="corner mode without a design: simulated time [s] (default 10)."),
+    offset_deg: str | None = typer.Option(
+        None, "--offset-deg",
+        help="corner mode: initial pitch,roll offset from the equilibrium [deg] "
+             "(default 2,0)."),
     integrator: bool = typer.Option(
         False, "--integrator", help="corner mode: LQR with wheel-angle integrators."),
     log_imu: bool = typer.Option(
@@ -59,12 +61,25 @@ def simulate(
         None, "--mcap", help="corner mode: also write the log as ROS 2 MCAP to this file."),
 ) -> None:
     """Simulate the Cubli balancing under the nominal LQR (edge, or corner with --mode corner)."""
-    if mode == "corner":
-        _corner(design, output, params, seed, duration, offset_deg, integrator, log_imu, mcap,
-                force)
-        return
-    if mode != "edge":
+    if mode not in ("edge", "corner"):
         raise CubliError(f"--mode must be edge or corner, got {mode!r}")
+    edge_only = {"--controller-params": controller_params is not None,
+                 "--coulomb": coulomb is not None, "--input-noise": input_noise is not None,
+                 "--gyro-noise": gyro_noise is not None, "--tilt-noise": tilt_noise is not None,
+                 "--wheel-noise": wheel_noise is not None,
+                 "--quantization": quantization is not None, "--delay": delay is not None,
+                 "--no-noise": no_noise, "--no-friction": no_friction}
+    corner_only = {"--duration": duration is not None, "--offset-deg": offset_deg is not None,
+                   "--integrator": integrator, "--log-imu": log_imu, "--mcap": mcap is not None}
+    wrong = [k for k, used in (edge_only if mode == "corner" else corner_only).items() if used]
+    if wrong:
+        other = "edge" if mode == "corner" else "corner"
+        raise CubliError(f"{', '.join(wrong)} only appl{'ies' if len(wrong) == 1 else 'y'} "
+                         f"to --mode {other} (this is --mode {mode})")
+    if mode == "corner":
+        _corner(design, output, params, seed, 10.0 if duration is None else duration,
+                offset_deg or "2,0", integrator, log_imu, mcap, force)
+        return
     if design is None:
         raise CubliError("edge mode needs a design file: cubli-sysid simulate DESIGN -o OUT")
     from cubli_sysid.simulation import simulate_files

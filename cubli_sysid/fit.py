@@ -152,6 +152,9 @@ class FitResult:
         ``z``, ``z_nonlinear``, nonlinear allowance and verdict detail
         (:func:`cost_validation`).
     frf_file, frf_sha256 : str or None
+    at_bound : tuple of str
+        Free parameters that ended at a bound of the search range (their std is not
+        meaningful).
     """
 
     params: EdgeParams
@@ -181,6 +184,7 @@ class FitResult:
     validation: dict = field(default_factory=dict)
     frf_file: str | None = None
     frf_sha256: str | None = None
+    at_bound: tuple[str, ...] = ()
 
     @property
     def correlation(self) -> np.ndarray:
@@ -322,6 +326,8 @@ def resolve_free(
         )
     if len(set(names)) != len(names):
         raise CubliError(f"--free: parameter listed twice in {', '.join(names)}")
+    if delay and "tau" in fixed:
+        raise CubliError("--delay fits tau, but --fix also holds it: give one of them")
     if delay and "tau" not in names:
         names.append("tau")
     names = [n for n in names if n not in fixed]
@@ -940,7 +946,7 @@ def fit_frf(
         G_hat=frf.G[rows], G_model=G_model, residual_var=rv, converged=converged,
         message=message, weighting=weighting, settings=settings, starts=runs,
         warnings=warnings_, uncertainty=unc, validation=validation, frf_file=frf_file,
-        frf_sha256=frf_sha256,
+        frf_sha256=frf_sha256, at_bound=tuple(at_bound),
     )
 
 

@@ -763,7 +763,7 @@ def simulate_files(
         changes["coulomb"] = 0.0
     elif coulomb is not None:
         changes["coulomb"] = coulomb
-    elif params_path is not None and params.C_c > 0:
+    elif params_path is not None:  # the file's C_c, 0 included (e.g. a fitted plant)
         changes["coulomb"] = None
     try:
         settings = dataclasses.replace(SimSettings(), **changes)

@@ -102,3 +102,19 @@ def test_same_input_same_bytes(cli, frf_file, tmp_path):
     assert cli("fit", frf_file, "-o", b, "--outputs", "omega_h", "--fix",
                f"Theta_w={TRUE.Theta_w}", "--starts", "2").code == 0
     assert a.read_bytes() == b.read_bytes()
+
+
+def test_contradictory_fix_and_delay_options_are_refused(cli, tmp_path):
+    frf = tmp_path / "missing-is-fine-options-are-checked-first.h5"
+    r = cli("fit", frf, "-o", tmp_path / "f.json", "--fix", "Theta_w=0.57e-3",
+            "--fix", "Theta_w=0.6e-3")
+    assert r.code == 2 and "Theta_w is given twice" in r.stderr
+
+
+def test_delay_and_fixed_tau_contradict():
+    from cubli_sysid.errors import CubliError
+    from cubli_sysid.fit import resolve_free
+
+    with pytest.raises(CubliError, match="--delay fits tau, but --fix also holds it"):
+        resolve_free(None, {"tau": 0.01}, True)
+    assert resolve_free(None, {"tau": 0.01}, False) == ("C_w", "Theta", "Theta_w", "l_h")

@@ -31,4 +31,9 @@ def test_corner_mode_errors(cli, tmp_path):
     assert r.code == 2 and "--mode" in r.stderr
     r = cli("simulate", "-o", tmp_path / "e.h5")
     assert r.code == 2 and "design" in r.stderr
+    r = cli("simulate", "--mode", "corner", "-o", tmp_path / "c.h5", "--coulomb", "1e-3",
+            "--delay", "0.01")
+    assert r.code == 2 and "--coulomb, --delay only apply to --mode edge" in r.stderr
+    r = cli("simulate", tmp_path / "d.h5", "-o", tmp_path / "e.h5", "--mcap", tmp_path / "e.mcap")
+    assert r.code == 2 and "--mcap only applies to --mode corner" in r.stderr
     assert not list(tmp_path.iterdir())

@@ -281,7 +281,8 @@ def test_dropped_and_duplicated_samples(case, tmp_path):
     assert "signal theta_h (topic /cubli/tilt): 1 dropped" in msg
     t_rel = (t[k_drop] - t[0]) * 1e-9
     assert f"{t_rel:.3f}" in msg and "--max-dropped" in msg
-    exp = load_experiment([p], design=d, max_dropped=1)
+    with pytest.warns(CubliWarning, match="1 dropped sample.* interpolated"):
+        exp = load_experiment([p], design=d, max_dropped=1)
     q = exp.metadata["quality"]
     assert q["dropped"]["theta_h"]["count"] == 1
     assert abs(q["dropped"]["theta_h"]["times"][0] - t_rel) < 1e-6

@@ -1,0 +1,22 @@
+"""`simulate --params FILE`: the file's Coulomb friction is the plant's, zero included."""
+
+from __future__ import annotations
+
+from cubli_sysid.excitation import design_multisine
+from cubli_sysid.io.hdf5 import read_experiment, write_design
+from cubli_sysid.models import NOMINAL, write_params
+from cubli_sysid.simulation import DEFAULT_COULOMB
+
+
+def test_params_file_friction_is_used_as_written(cli, tmp_path):
+    d = write_design(tmp_path / "d.h5", design_multisine(
+        fs=50, f_min=0.5, f_max=5, df=0.5, realizations=2, periods=2))
+    fitted = write_params(tmp_path / "fitted.toml", NOMINAL.replace(C_w=6e-4, C_c=0.0))
+    rough = write_params(tmp_path / "rough.toml", NOMINAL.replace(C_c=2e-4))
+    cases = [((), DEFAULT_COULOMB), (("--params", fitted), 0.0), (("--params", rough), 2e-4),
+             (("--params", rough, "--coulomb", "1e-4"), 1e-4)]
+    for i, (extra, want) in enumerate(cases):
+        out = tmp_path / f"e{i}.h5"
+        r = cli("simulate", d, "-o", out, *extra)
+        assert r.code == 0, r.stderr
+        assert read_experiment(out).metadata["true_params"]["C_c"] == want, extra
