@@ -10,7 +10,9 @@ from ._common import out
 
 
 def design(
-    output: Path = typer.Option(..., "-o", "--output", help="Design file to write (HDF5)."),
+    output: str = typer.Option(  # str: Path would drop a trailing '/'
+        ..., "-o", "--output", metavar="<path>", help="Design file to write (HDF5: .h5 or .hdf5)."
+    ),
     fs: float = typer.Option(50.0, "--fs", help="Sample rate [Hz]."),
     f_min: float = typer.Option(0.1, "--f-min", help="Lowest line [Hz] (>= --df)."),
     f_max: float = typer.Option(5.0, "--f-max", help="Highest line [Hz] (< fs/2)."),
@@ -28,8 +30,9 @@ def design(
         "full", "--lines",
         help="full | odd | random-odd (one odd line per group left out for detection).",
     ),
-    group_size: int = typer.Option(
-        3, "--group-size", help="Consecutive odd lines per group, for --lines random-odd."
+    group_size: int | None = typer.Option(
+        None, "--group-size",
+        help="Consecutive odd lines per group (default 3); only with --lines random-odd.",
     ),
     phases: str = typer.Option(
         "random", "--phases",
@@ -46,7 +49,8 @@ def design(
     ),
     export: list[str] = typer.Option(
         [], "--export",
-        help="Also write 'csv' (one per realization) or 'c' (header) beside -o; repeatable.",
+        help="Also write 'csv' (one per realization) and/or 'c' (header) beside -o; "
+        "repeatable or comma-separated (--export csv,c).",
     ),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
 ) -> None:

@@ -15,7 +15,9 @@ def estimate(
         ..., help="Experiment HDF5, MCAP file(s), rosbag2 directory, or foreign HDF5/.mat.",
         show_default=False,
     ),
-    output: Path = typer.Option(..., "-o", "--output", help="FRF file to write (HDF5)."),
+    output: str = typer.Option(  # str: Path would drop a trailing '/'
+        ..., "-o", "--output", metavar="<path>", help="FRF file to write (HDF5: .h5 or .hdf5)."
+    ),
     design: Path | None = typer.Option(
         None, "--design",
         help="Design (or experiment/FRF) file; needed unless a log is an experiment file.",

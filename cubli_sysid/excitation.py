@@ -190,6 +190,14 @@ LINE_TYPES = ("full", "odd", "random-odd")
 PHASE_TYPES = ("random", "schroeder", "minimized")
 #: Largest period length :func:`design_multisine` accepts [samples].
 MAX_SAMPLES_PER_PERIOD = 2**22
+#: Most phase realizations :func:`design_multisine` accepts (the design file keeps one
+#: crest factor and one peak per realization as HDF5 attributes, which hold at most 64 KiB).
+MAX_REALIZATIONS = 1000
+#: Most samples of a whole experiment, ``R (P_transient + P) N``, :func:`design_multisine`
+#: accepts (10^8 samples: 23 days at 50 Hz).
+MAX_TOTAL_SAMPLES = 10**8
+#: Odd lines per group of ``--lines random-odd`` when ``--group-size`` is not given.
+DEFAULT_GROUP_SIZE = 3
 _TOL = 1e-9
 
 
@@ -593,7 +601,7 @@ def design_multisine(
     rms: float = 0.15,
     seed: int = 0,
     lines: str = "full",
-    group_size: int = 3,
+    group_size: int | None = None,
     phases: str = "random",
     amplitude_spectrum: str | os.PathLike[str] | tuple[np.ndarray, np.ndarray] | None = None,
     max_current: float | None = None,
@@ -622,8 +630,9 @@ def design_multisine(
         Seed of every random choice (detection lines, phases); same seed, same design.
     lines : {"full", "odd", "random-odd"}
         Line set, see :func:`select_lines`.
-    group_size : int
-        Odd lines per group for ``random-odd``.
+    group_size : int, optional
+        Odd lines per group for ``random-odd`` (default :data:`DEFAULT_GROUP_SIZE`);
+        refused with the other line sets, which it does not apply to.
     phases : {"random", "schroeder", "minimized"}
         ``random``: independent uniform phases in ``[0, 2 pi)``; ``schroeder``: the
         closed form of :func:`schroeder_phases` (deterministic, so every realization is
@@ -652,6 +661,15 @@ def design_multisine(
     R = _int_option("--realizations", realizations, 2)
     P = _int_option("--periods", periods, 2)
     Pt = _int_option("--transient-periods", transient_periods, 0)
+    if R > MAX_REALIZATIONS:
+        raise CubliError(f"--realizations {R} is more than {MAX_REALIZATIONS}, the most a "
+                         "design file holds")
+    total = R * (Pt + P) * N
+    if total > MAX_TOTAL_SAMPLES:
+        raise CubliError(
+            f"--realizations {R} x (--transient-periods {Pt} + --periods {P}) x {N} samples a "
+            f"period = {total:.3g} samples ({total / fs / 3600:.3g} h at {fs:g} Hz) is more "
+            f"than {MAX_TOTAL_SAMPLES:.0e}; lower --realizations or --periods")
     seed = _int_option("--seed", seed, 0)
     rms = _real_option("--rms", rms)
     if rms <= 0:
@@ -661,7 +679,13 @@ def design_multisine(
     if phases not in PHASE_TYPES:
         raise CubliError(f"--phases must be one of {', '.join(PHASE_TYPES)}, got {phases!r}")
     if lines == "random-odd":
-        group_size = _int_option("--group-size", group_size, 2)
+        group_size = _int_option("--group-size",
+                                 DEFAULT_GROUP_SIZE if group_size is None else group_size, 2)
+    elif group_size is not None:
+        raise CubliError(f"--group-size only applies to --lines random-odd (got --lines "
+                         f"{lines})")
+    else:
+        group_size = DEFAULT_GROUP_SIZE  # unused by the other line sets
     if max_current is None:
         from .models import NOMINAL
 

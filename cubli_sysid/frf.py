@@ -378,16 +378,18 @@ def estimate_logs(
     :func:`estimate_frf`, then :func:`cubli_sysid.io.hdf5.write_frf` if ``output`` is given.
 
     The output is checked before any work (it must not exist without ``force`` and may not
-    be one of the logs). The returned FRF's ``quality`` holds the ingest facts and the
+    be one of the logs, and must end in .h5 or .hdf5: an FRF file is HDF5). The returned
+    FRF's ``quality`` holds the ingest facts and the
     :func:`frf_summary`.
     """
-    from .io.files import check_output_path
+    from .io.files import check_output_path, require_suffix
     from .io.hdf5 import write_frf
     from .io.ingest import experiment_stream, load_experiment
 
     plist = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     inputs = plist + [Path(x) for x in (design, channels) if isinstance(x, (str, Path))]
     if output is not None:
+        require_suffix(output, (".h5", ".hdf5"), "an FRF file")
         check_output_path(output, force=force, inputs=inputs)
     outs = tuple(outputs) if outputs is not None else OUTPUTS_DEFAULT
     frf = None

@@ -177,8 +177,18 @@ def read_params(path: str | Path) -> EdgeParams:
     if not p.is_file():
         raise CubliError(f"parameter file not found: {p}")
     try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise CubliError(f"parameter file {p}: cannot read ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\x00" in text:
+        raise CubliError(f"{p}: not a text TOML file (binary content)")
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise CubliError(f"{p}: not a valid TOML file: {exc}") from None
     return params_from_mapping(doc, origin=str(p))
 

@@ -279,17 +279,28 @@ def test_never_overwrites_the_amplitude_input(cli, tmp_path):
     csv = tmp_path / "d_r1.csv"
     csv.write_text("f,amplitude\n0,1\n25,2\n")
     before = csv.read_bytes()
-    for args in (("-o", csv), ("-o", tmp_path / "d.h5", "--export", "csv")):
+    for args, why in ((("-o", csv), "a design file must end in .h5 or .hdf5"),
+                      (("-o", tmp_path / "d.h5", "--export", "csv"), "is also an input")):
         r = cli("design", *args, "--amplitudes", csv, "--force", *FAST)
         assert r.code == 2
-        assert "is also an input" in r.stderr and "d_r1.csv" in r.stderr
+        assert why in r.stderr and "d_r1.csv" in r.stderr
         assert csv.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d_r1.csv"]
 
 
 def test_export_name_clash_with_output(cli, tmp_path):
+    # a design file named like its C header export is refused by its suffix (.h5/.hdf5)
     r = cli("design", "-o", tmp_path / "d.h", "--export", "c", *FAST)
-    assert r.code == 2 and "would overwrite the design file" in r.stderr
+    assert r.code == 2 and "a design file must end in .h5 or .hdf5" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    # the library still refuses an export that would land on the design file
+    from cubli_sysid.errors import CubliError
+    from cubli_sysid.excitation import design_multisine
+    from cubli_sysid.io.export import write_design_files
+
+    d = design_multisine(fs=50, df=1, f_min=1, f_max=5, realizations=2, periods=2)
+    with pytest.raises(CubliError, match="would overwrite the design file"):
+        write_design_files(tmp_path / "d.h", d, export=["c"])
     assert list(tmp_path.iterdir()) == []
 
 

@@ -387,7 +387,8 @@ def test_property_lines_spectrum_and_rms(fs, df, lo, width, kind, group, rms, se
     hi = min(lo + width, (N - 1) // 2)
     try:
         d = design_multisine(fs=fs, df=df, f_min=lo * df, f_max=hi * df, lines=kind,
-                             group_size=group, rms=rms, seed=seed, realizations=2, periods=2)
+                             group_size=group if kind == "random-odd" else None, rms=rms,
+                             seed=seed, realizations=2, periods=2)
     except CubliError as exc:  # only legitimate refusals: no odd line / too few for a group
         assert "odd line" in str(exc) or "--group-size" in str(exc)
         return

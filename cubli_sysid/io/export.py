@@ -26,10 +26,20 @@ import numpy as np
 from .. import __version__
 from ..errors import CubliError
 from ..excitation import Design, DesignSummary, design_multisine, summarize_design
-from .files import atomic_output, check_output_path
+from .files import atomic_output, check_output_path, require_suffix
 
 #: Export formats of ``--export``.
 EXPORT_FORMATS = ("csv", "c")
+#: Accepted endings of the design file (``-o``).
+DESIGN_SUFFIXES = (".h5", ".hdf5")
+
+
+def split_formats(formats: Iterable[str]) -> list[str]:
+    """``--export`` values as a flat list: repeats and comma-separated lists alike
+    (``["c,csv"]`` and ``["c", "csv"]`` both give ``["c", "csv"]``); blanks dropped."""
+    if isinstance(formats, str):
+        formats = [formats]
+    return [f.strip() for item in formats for f in str(item).split(",") if f.strip()]
 #: Prefix of every name in the C header (``CUBLI_MULTISINE_N``, ``cubli_multisine_r0``...).
 C_PREFIX = "cubli_multisine"
 
@@ -42,8 +52,9 @@ def export_paths(output: str | os.PathLike[str], formats: Iterable[str], realiza
     ----------
     output : path-like
         The design file (``-o``); its name without suffix is the stem of the exports.
-    formats : iterable of {"csv", "c"}
-        Repeats are ignored.
+    formats : iterable of str
+        ``"csv"``, ``"c"`` or comma-separated lists of them (see :func:`split_formats`);
+        repeats are ignored.
     realizations : int
         R (one CSV per realization).
 
@@ -55,7 +66,7 @@ def export_paths(output: str | os.PathLike[str], formats: Iterable[str], realiza
     out = Path(output)
     stem = out.with_suffix("") if out.suffix else out
     paths: dict[str, list[Path]] = {}
-    for fmt in formats:
+    for fmt in split_formats(formats):
         if fmt not in EXPORT_FORMATS:
             raise CubliError(
                 f"--export must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}"
@@ -255,9 +266,10 @@ def make_design_files(
     Raises
     ------
     CubliError
-        A bad option or output; nothing is written then.
+        A bad option or output (``output`` must end in .h5 or .hdf5); nothing is written
+        then.
     """
-    out = Path(output)
+    out = require_suffix(output, DESIGN_SUFFIXES, "a design file")
     amp = options.get("amplitude_spectrum")
     inputs = [amp] if isinstance(amp, (str, os.PathLike)) else []
     # fail fast on the outputs (and a bad --export) before designing

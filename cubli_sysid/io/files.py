@@ -42,14 +42,62 @@ def check_input_file(path: str | os.PathLike[str], what: str = "input") -> Path:
         If the file is missing, a directory, unreadable or empty.
     """
     p = Path(path)
+    noun = _file_noun(what)
     if not p.exists():
-        raise CubliError(f"{what} file not found: {p}")
+        raise CubliError(f"{noun} not found: {p}")
     if p.is_dir():
-        raise CubliError(f"{what} is a directory, not a file: {p}")
+        raise CubliError(f"{noun} {p} is a directory, not a file")
     if not os.access(p, os.R_OK):
-        raise CubliError(f"{what} file is not readable: {p}")
+        raise CubliError(f"{noun} is not readable: {p}")
     if p.stat().st_size == 0:
-        raise CubliError(f"{what} file is empty: {p}")
+        raise CubliError(f"{noun} is empty: {p}")
+    return p
+
+
+def _file_noun(what: str) -> str:
+    """``what`` followed by "file" unless it already ends in it ("FRF file", "design")."""
+    w = what.strip()
+    return w if w.lower().endswith("file") else f"{w} file"
+
+
+def _refuse_directory_name(path: str | os.PathLike[str]) -> None:
+    """Refuse an output path ending in a separator (``somedir/``): it names a directory.
+
+    Only a ``str`` keeps the separator (``pathlib.Path`` drops it), so command lines pass
+    their output option as text."""
+    raw = os.fspath(path)
+    if raw.endswith(os.sep) or (os.altsep is not None and raw.endswith(os.altsep)):
+        raise CubliError(f"output {raw} names a directory; give a file name")
+
+
+def require_suffix(path: str | os.PathLike[str], suffixes: Iterable[str], what: str) -> Path:
+    """Refuse an output whose name does not end in one of ``suffixes``.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+    suffixes : iterable of str
+        Accepted endings with their dot, e.g. ``(".h5", ".hdf5")`` (case-insensitive).
+    what : str
+        What the file is, for the message ("a design file", "an FRF file").
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    CubliError
+        ``output d.txt: a design file must end in .h5 or .hdf5``; or the path ends in a
+        separator (it names a directory).
+    """
+    _refuse_directory_name(path)
+    p = Path(path)
+    sfx = [s.lower() for s in suffixes]
+    if not any(str(p).lower().endswith(s) for s in sfx):
+        listed = sfx[0] if len(sfx) == 1 else ", ".join(sfx[:-1]) + " or " + sfx[-1]
+        raise CubliError(f"output {path}: {what} must end in {listed}")
     return p
 
 
@@ -76,9 +124,10 @@ def check_output_path(
     Raises
     ------
     CubliError
-        Output exists without ``force``, is an input, is a directory, or its directory
-        does not exist or is not writable.
+        Output exists without ``force``, is an input, is a directory or ends in a path
+        separator, or its directory does not exist or is not writable.
     """
+    _refuse_directory_name(path)
     p = Path(path)
     for inp in inputs:
         ip = Path(inp)

@@ -324,6 +324,25 @@ def is_experiment_file(path: str | Path) -> bool:
         return False  # a corrupt file: the reader that opens it for real says what is wrong
 
 
+#: Schema of the corner (3-input) experiment files of ``simulate --mode corner``
+#: (:mod:`cubli_sysid.simulation3d`).
+CORNER_SCHEMA = "cubli-sysid/corner-experiment"
+
+
+def _not_experiment(path: str | Path, fh: h5py.File, schema: str) -> str:
+    """Why an HDF5 file is not an edge experiment file, right for every command."""
+    head = f"{path}: not a cubli-sysid experiment file"
+    if schema == FRF_SCHEMA:
+        return f"{head}; it is an FRF file (written by cubli-sysid estimate)"
+    if schema == CORNER_SCHEMA:
+        return (f"{head}; it is a corner (3-input) experiment (simulate --mode corner), "
+                "and only edge (1-input) experiments are supported here")
+    if schema == DESIGN_SCHEMA or ("design" in fh and "realizations" not in fh):
+        return f"{head}; it is a design file (it has /design but no /realizations)"
+    return (f"{head} (schema {schema!r}); cubli-sysid estimate reads other layouts "
+            "through a channel map")
+
+
 def read_experiment(
     path: str | Path, signals: Sequence[str] | None = None
 ) -> Experiment:
@@ -339,10 +358,7 @@ def read_experiment(
     with open_h5(path, "experiment") as fh:
         schema = _attr(fh, "schema", str, required=False, default="")
         if schema != EXPERIMENT_SCHEMA:
-            raise CubliError(
-                f"{path}: not a cubli-sysid experiment file (schema {schema!r}); "
-                "for other HDF5 layouts use a channel map (--channels)"
-            )
+            raise CubliError(_not_experiment(path, fh, schema))
         version = _attr(fh, "schema_version", int, required=False, default=1)
         if version > SCHEMA_VERSION:
             raise CubliError(f"{path}: schema_version {version} is newer than this tool reads")
@@ -461,7 +477,7 @@ def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[Experi
     with open_h5(path, "experiment") as fh:
         schema = _attr(fh, "schema", str, required=False, default="")
         if schema != EXPERIMENT_SCHEMA:
-            raise CubliError(f"{path}: not a cubli-sysid experiment file (schema {schema!r})")
+            raise CubliError(_not_experiment(path, fh, schema))
         version = _attr(fh, "schema_version", int, required=False, default=1)
         if version > SCHEMA_VERSION:
             raise CubliError(f"{path}: schema_version {version} is newer than this tool reads")

@@ -37,6 +37,7 @@ import numpy as np
 from ..errors import CubliError, CubliWarning
 from ..excitation import Design
 from .channels import ChannelMap, default_channel_map, parse_field_path, read_channel_map
+from .hdf5 import CORNER_SCHEMA
 from .mcap_read import RawSignal, is_mcap
 
 if TYPE_CHECKING:
@@ -84,6 +85,10 @@ def log_kind(path: str | Path) -> str:
         if schema in ("cubli-sysid/design", "cubli-sysid/frf"):
             raise CubliError(f"{p}: a {schema.split('/')[1]} file, not a log (give it as "
                              "--design; logs are experiment HDF5, MCAP or foreign HDF5)")
+        if schema == CORNER_SCHEMA:
+            raise CubliError(f"{p}: a corner (3-input) experiment (simulate --mode corner); "
+                             "estimate does not support corner experiments yet, only edge "
+                             "(1-input) logs")
         return "hdf5"
     raise CubliError(f"{p}: neither MCAP nor HDF5 (accepted: experiment .h5, .mcap, "
                      "rosbag2 directory, HDF5/.mat v7.3 with a channel map)")
@@ -992,9 +997,29 @@ def inspect_log(path: str | Path) -> dict:
                                  else (str(cls) if cls is not None else None)})
 
         fh.visititems(visit)
-        attrs = {k: (v.decode() if isinstance(v, bytes) else str(v))
-                 for k, v in fh.attrs.items() if k != "metadata"}
+        attrs = {k: _json_attr(v) for k, v in fh.attrs.items() if k != "metadata"}
     return {"kind": kind, "path": p.name, "attributes": attrs, "datasets": datasets}
+
+
+def _json_attr(v: object) -> object:
+    """An HDF5 attribute as a JSON value: numbers stay numbers (non-finite ones, which JSON
+    lacks, become strings), arrays become lists, bytes are decoded."""
+    if isinstance(v, bytes):
+        return v.decode("utf-8", "replace")
+    if isinstance(v, np.ndarray):
+        if v.size <= 1000 and v.dtype.kind in "biufSU":
+            return _json_attr(v.tolist())
+        return f"array {v.shape} {v.dtype}"
+    if isinstance(v, (list, tuple)):
+        return [_json_attr(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return f if np.isfinite(f) else str(f)
+    return str(v)
 
 
 def format_inspection(info: dict) -> str:

@@ -367,6 +367,36 @@ class RawSignal:
     files: tuple[str, ...] = ()
 
 
+def summary_topics(files: Sequence[Path]) -> set[str] | None:
+    """Topics of every channel of ``files`` from their summary sections, without reading a
+    message; ``None`` if any file lacks a complete summary (no footer or summary, no
+    statistics, or fewer channel records than the statistics count), so a damaged file is
+    still read record by record."""
+    from mcap.reader import make_reader
+
+    topics: set[str] = set()
+    for f in files:
+        try:
+            with open(f, "rb") as fh:
+                summ = make_reader(fh).get_summary()
+        except Exception:  # noqa: BLE001 - untrusted bytes: the scan decides
+            return None
+        if summ is None or summ.statistics is None or not summ.channels \
+                or len(summ.channels) != summ.statistics.channel_count:
+            return None
+        topics.update(ch.topic for ch in summ.channels.values())
+    return topics
+
+
+def _refuse_missing_topics(by_topic: dict[str, list], topics: set[str]) -> None:
+    missing = [t for t in by_topic if t not in topics]
+    if missing:
+        sig = by_topic[missing[0]][0].signal
+        raise CubliError(
+            f"topic {missing[0]} (signal {sig}) is in none of the logs; topics are "
+            f"{', '.join(sorted(topics)) or 'none'}")
+
+
 def read_signals(paths: Sequence[str | Path], chmap: ChannelMap) -> dict[str, RawSignal]:
     """Extract every signal of ``chmap`` from MCAP logs (several files are concatenated).
 
@@ -378,13 +408,16 @@ def read_signals(paths: Sequence[str | Path], chmap: ChannelMap) -> dict[str, Ra
     """
     from .mcap_fast import read_signals_fast  # vectorised ROS 2 path; None = not vouched for
 
-    fast = read_signals_fast(paths, chmap)
-    if fast is not None:
-        return fast
     files = [f for p in paths for f in mcap_files(p)]
     by_topic: dict[str, list] = {}
     for ch in chmap.signals.values():
         by_topic.setdefault(ch.topic, []).append(ch)
+    listed = summary_topics(files)
+    if listed is not None:  # refuse a missing topic before decoding anything
+        _refuse_missing_topics(by_topic, listed)
+    fast = read_signals_fast(paths, chmap)
+    if fast is not None:
+        return fast
     acc: dict[str, tuple[list[int], list[float]]] = {s: ([], []) for s in chmap.signals}
     counts: dict[str, list[int]] = {s: [] for s in chmap.signals}
     all_topics: dict[str, tuple[str, str, str]] = {}
@@ -431,12 +464,7 @@ def read_signals(paths: Sequence[str | Path], chmap: ChannelMap) -> dict[str, Ra
         _refuse_unreadable(f, report)
         _warn_scan(report)
         all_topics.update(report.channels)
-    missing = [t for t in by_topic if t not in all_topics]
-    if missing:
-        sig = by_topic[missing[0]][0].signal
-        raise CubliError(
-            f"topic {missing[0]} (signal {sig}) is in none of the logs; topics are "
-            f"{', '.join(sorted(all_topics)) or 'none'}")
+    _refuse_missing_topics(by_topic, set(all_topics))
     out = {}
     names = tuple(f.name for f in files)
     for s, (ts, vs) in acc.items():
@@ -452,7 +480,8 @@ def read_signals(paths: Sequence[str | Path], chmap: ChannelMap) -> dict[str, Ra
 def field_paths(msg: Any, prefix: str = "", max_items: int = 3) -> list[tuple[str, str]]:
     """Field paths of a decoded message with the type of each leaf.
 
-    Arrays list their first ``max_items`` elements as ``name[i]`` and note their length.
+    Arrays list their first ``max_items`` elements as ``name[i]``; the rest are one entry
+    ``name[max_items..n-1]`` saying how many more there are, of how many in all.
     """
     out: list[tuple[str, str]] = []
 
@@ -469,7 +498,10 @@ def field_paths(msg: Any, prefix: str = "", max_items: int = 3) -> list[tuple[st
             for i, x in enumerate(v[:max_items]):
                 walk(x, f"{p}[{i}]")
             if len(v) > max_items:
-                out.append((f"{p}[{max_items}..{len(v) - 1}]", f"{len(v)} elements"))
+                rest = len(v) - max_items
+                out.append((f"{p}[{max_items}..{len(v) - 1}]",
+                            f"{rest} more element{'s' if rest > 1 else ''} "
+                            f"(of {len(v)}: [0..{len(v) - 1}])"))
         elif isinstance(v, (bytes, bytearray)):
             out.append((p, f"bytes[{len(v)}]"))
         elif hasattr(v, "__slots__") and not isinstance(v, (int, float, str)):
@@ -548,4 +580,5 @@ def inspect_mcap(path: str | Path) -> list[TopicInfo]:
 
 
 __all__ = ["RawSignal", "ScanReport", "TopicInfo", "field_paths", "format_field_path",
-           "inspect_mcap", "is_mcap", "mcap_files", "read_signals", "scan_messages"]
+           "inspect_mcap", "is_mcap", "mcap_files", "read_signals", "scan_messages",
+           "summary_topics"]
