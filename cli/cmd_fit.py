@@ -43,7 +43,8 @@ def _fmt(x: float | None, spec: str = ".5g") -> str:
 
 def fit(
     frf_file: Path = typer.Argument(..., help="FRF HDF5 file written by 'estimate'."),
-    output: Path = typer.Option(..., "-o", "--output", help="Fit JSON to write."),
+    output: str = typer.Option(..., "-o", "--output", metavar="PATH",
+                               help="Fit JSON to write (.json)."),
     params: Path | None = typer.Option(
         None, "--params", help="Parameter TOML with start values and the fixed parameters "
         "(default: the shipped nominal file)."),

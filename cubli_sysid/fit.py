@@ -1095,13 +1095,15 @@ def run_fit(
 ) -> FitResult:
     """Read an FRF file, fit it (:func:`fit_frf` keyword arguments), write the fit JSON
     and optionally the fitted parameter file. Used by ``cubli-sysid fit``."""
-    from .io.files import check_input_file, check_output_path
+    from .io.files import check_input_file, check_output_path, require_suffix
     from .io.hdf5 import read_frf
 
     frf_path = check_input_file(frf_path, "FRF file")
     inputs = [frf_path] + ([params_path] if params_path else [])
+    require_suffix(out_path, (".json",), "a fit file")
     check_output_path(out_path, force=force, inputs=inputs)
     if params_out is not None:
+        require_suffix(params_out, (".toml",), "a parameter file (--params-out)")
         check_output_path(params_out, force=force, inputs=inputs)
         if Path(params_out).resolve() == Path(out_path).resolve():
             raise CubliError("--params-out must differ from -o/--output")

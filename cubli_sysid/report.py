@@ -1154,12 +1154,15 @@ def render_pdf(content: ReportContent, path: str | Path) -> int:
 
 def report_format(path: str | Path, fmt: str | None = None) -> str:
     """``"html"`` or ``"pdf"``, from ``fmt`` or the output's suffix."""
+    suffix = Path(path).suffix.lower()
     if fmt is not None:
         f = fmt.lower()
         if f not in ("html", "pdf"):
             raise CubliError(f"--format: {fmt!r} is not one of html, pdf")
+        named = {".html": "html", ".htm": "html", ".pdf": "pdf"}.get(suffix)
+        if named is not None and named != f:
+            raise CubliError(f"--format {f} contradicts the output's suffix: {path}")
         return f
-    suffix = Path(path).suffix.lower()
     if suffix in (".html", ".htm"):
         return "html"
     if suffix == ".pdf":

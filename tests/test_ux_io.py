@@ -330,3 +330,15 @@ def test_group_size_with_random_odd_and_default(cli, tmp_path):
     assert read_design(tmp_path / "d.h5").extra["group_size"] == 4
     assert design_multisine(lines="random-odd").extra["group_size"] == 3
     assert "group_size" not in design_multisine(lines="odd").extra
+
+
+def test_fit_and_report_outputs_need_their_suffix(cli, tmp_path):
+    frf = tmp_path / "f.h5"
+    frf.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 64)  # never read: suffixes come first
+    r = cli("fit", frf, "-o", tmp_path / "fit.toml")
+    assert r.code == 2 and "fit.toml: a fit file must end in .json" in r.stderr
+    r = cli("fit", frf, "-o", tmp_path / "fit.json", "--params-out", tmp_path / "p.json")
+    assert r.code == 2 and "--params-out" in r.stderr
+    r = cli("report", frf, "-o", tmp_path / "r.pdf", "--format", "html")
+    assert r.code == 2 and "--format html contradicts" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.h5"]
