@@ -11,7 +11,6 @@ import sys
 import traceback
 import warnings
 
-import click
 import typer
 
 from cubli_sysid import CubliError, CubliWarning, __version__
@@ -19,17 +18,31 @@ from cubli_sysid import CubliError, CubliWarning, __version__
 from . import commands
 from ._common import err, state
 
-try:  # typer >= 0.20 ships its own copy of click, whose exceptions are not click's
-    from typer._click import exceptions as _typer_click
-except ImportError:  # pragma: no cover - older typer raises click's own exceptions
-    _typer_click = click.exceptions
-_USAGE_ERRORS = (click.exceptions.UsageError, _typer_click.UsageError)
-_NO_ARGS = tuple(
-    m.NoArgsIsHelpError for m in (click.exceptions, _typer_click)
-    if hasattr(m, "NoArgsIsHelpError")
-)
-_CLICK_ERRORS = (click.exceptions.ClickException, typer.exceptions.TyperException)
-_ABORTS = (click.exceptions.Abort, typer.Abort)
+
+def _exception_modules() -> list:
+    """The click exception modules typer may raise from: its own bundled copy (typer >=
+    0.20, which no longer needs click installed) and click itself when it is present."""
+    mods = []
+    try:
+        from typer._click import exceptions as bundled
+
+        mods.append(bundled)
+    except ImportError:  # pragma: no cover - older typer raises click's own exceptions
+        pass
+    try:
+        import click.exceptions as real
+
+        mods.append(real)
+    except ImportError:
+        pass
+    return mods
+
+
+_MODS = _exception_modules()
+_USAGE_ERRORS = tuple(m.UsageError for m in _MODS)
+_NO_ARGS = tuple(m.NoArgsIsHelpError for m in _MODS if hasattr(m, "NoArgsIsHelpError"))
+_CLICK_ERRORS = tuple(m.ClickException for m in _MODS) + (typer.exceptions.TyperException,)
+_ABORTS = tuple(m.Abort for m in _MODS) + (typer.Abort,)
 
 app = typer.Typer(
     name="cubli-sysid",
