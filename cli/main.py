@@ -38,11 +38,14 @@ def _exception_modules() -> list:
     return mods
 
 
-_MODS = _exception_modules()
-_USAGE_ERRORS = tuple(m.UsageError for m in _MODS)
-_NO_ARGS = tuple(m.NoArgsIsHelpError for m in _MODS if hasattr(m, "NoArgsIsHelpError"))
-_CLICK_ERRORS = tuple(m.ClickException for m in _MODS) + (typer.exceptions.TyperException,)
-_ABORTS = tuple(m.Abort for m in _MODS) + (typer.Abort,)
+def _classes(name: str) -> tuple[type, ...]:
+    return tuple(getattr(m, name) for m in _exception_modules() if hasattr(m, name))
+
+
+_USAGE_ERRORS = _classes("UsageError")
+_NO_ARGS = _classes("NoArgsIsHelpError")
+_CLICK_ERRORS = _classes("ClickException") + (typer.exceptions.TyperException,)
+_ABORTS = _classes("Abort") + (typer.Abort,)
 
 app = typer.Typer(
     name="cubli-sysid",
