@@ -63,6 +63,9 @@ def demo(
     out.print(f"cost {fit['cost']:.1f}, expected {fit['expected_cost']:.1f} "
               f"+- {fit.get('cost_std') or float('nan'):.1f} for a correct model: "
               f"{fit['verdict']}", markup=False, soft_wrap=True)
+    detail = (fit.get("validation") or {}).get("detail")
+    if detail and fit["verdict"] != "consistent":
+        out.print(f"  {detail}", markup=False, soft_wrap=True)
     t = sum(res.timings.values())
     out.print(f"done in {t:.1f} s; report: {res.files['report_html']}"
               + (f" and {res.files['report_pdf']}" if "report_pdf" in res.files else ""),

@@ -10,13 +10,14 @@ and compares the estimates with the truth.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import CubliError
+from .errors import CubliError, CubliWarning
 from .io.files import check_output_path, data_path
 from .models import EdgeParams
 
@@ -181,11 +182,14 @@ def run_demo(
     timings["fit"] = time.perf_counter() - t
 
     t = step("report")
-    write_report(files["report_html"], files["frf"], files["fit"],
-                 experiment_path=files["experiment_h5"], force=force)
-    if pdf:
-        write_report(files["report_pdf"], files["frf"], files["fit"],
+    with warnings.catch_warnings():
+        # the report repeats the fit's warnings (already in fit.json and in the report)
+        warnings.simplefilter("ignore", CubliWarning)
+        write_report(files["report_html"], files["frf"], files["fit"],
                      experiment_path=files["experiment_h5"], force=force)
+        if pdf:
+            write_report(files["report_pdf"], files["frf"], files["fit"],
+                         experiment_path=files["experiment_h5"], force=force)
     timings["report"] = time.perf_counter() - t
 
     return DemoResult(
