@@ -17,7 +17,6 @@ gives the numbers the command prints.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import warnings
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CubliError, CubliWarning
+from .io.files import sha256_file
 
 
 @dataclass(frozen=True)
@@ -707,7 +707,7 @@ def design_multisine(
         f_src, a_src = read_amplitude_csv(amplitude_spectrum)
         shape = interpolate_amplitudes(f_src, a_src, f_lines, str(amplitude_spectrum))
         extra["amplitude_source"] = Path(amplitude_spectrum).name
-        digest = hashlib.sha256(Path(amplitude_spectrum).read_bytes()).hexdigest()
+        digest = sha256_file(amplitude_spectrum)
         extra["amplitude_sha256"] = digest
     else:
         try:

@@ -40,7 +40,6 @@ several deterministic starts.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -1076,15 +1075,6 @@ def params_from_fit(doc: Mapping) -> EdgeParams:
     return EdgeParams(**{k: v["value"] for k, v in doc["parameters"].items()})
 
 
-def sha256_file(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def run_fit(
     frf_path: str | Path,
     out_path: str | Path,
@@ -1095,7 +1085,7 @@ def run_fit(
 ) -> FitResult:
     """Read an FRF file, fit it (:func:`fit_frf` keyword arguments), write the fit JSON
     and optionally the fitted parameter file. Used by ``cubli-sysid fit``."""
-    from .io.files import check_input_file, check_output_path, require_suffix
+    from .io.files import check_input_file, check_output_path, require_suffix, sha256_file
     from .io.hdf5 import read_frf
 
     frf_path = check_input_file(frf_path, "FRF file")

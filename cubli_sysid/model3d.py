@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import functools
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -453,13 +452,10 @@ def params3d_from_mapping(doc: Mapping, origin: str = "parameters") -> CornerPar
 
 def read_params3d(path: str | Path) -> CornerParams:
     """Read a 3D parameter TOML file (missing entries take the defaults of CornerParams)."""
+    from .io.files import load_toml
+
     p = Path(path)
-    if not p.is_file():
-        raise CubliError(f"parameter file not found: {p}")
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CubliError(f"{p}: not a valid TOML file: {exc}") from None
+    doc = load_toml(p, "parameter file")
     return params3d_from_mapping(doc, origin=str(p))
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -173,24 +172,9 @@ def read_params(path: str | Path) -> EdgeParams:
     CubliError
         Missing or unparsable file, unknown keys, non-numeric or non-positive values.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise CubliError(f"parameter file not found: {p}")
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise CubliError(f"parameter file {p}: cannot read ({exc.strerror or exc})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        text = None
-    if text is None or "\x00" in text:
-        raise CubliError(f"{p}: not a text TOML file (binary content)")
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CubliError(f"{p}: not a valid TOML file: {exc}") from None
-    return params_from_mapping(doc, origin=str(p))
+    from .io.files import load_toml
+
+    return params_from_mapping(load_toml(path, "parameter file"), origin=str(path))
 
 
 def params_from_mapping(doc: Mapping, origin: str = "parameters") -> EdgeParams:
@@ -499,7 +483,8 @@ def closed_loop_spectral_radius(params: EdgeParams, K: np.ndarray, fs: float) ->
     return float(np.max(np.abs(np.linalg.eigvals(Phi - np.outer(Gam, Kx)))))
 
 
-def _split_delay(tau: float, T: float) -> tuple[int, float]:
+def split_delay(tau: float, T: float) -> tuple[int, float]:
+    """Split a delay ``tau`` [s] into whole samples ``d`` and a fraction ``0 <= tau_f < T``."""
     d = int(math.floor(tau / T + 1e-12))
     tau_f = tau - d * T
     if tau_f < 1e-12 * T:
@@ -526,7 +511,7 @@ def discretize(params: EdgeParams, fs: float, tau: float | None = None) -> Discr
     if tau < 0:
         raise CubliError(f"delay must be >= 0 s, got {tau}")
     A, B = linearize(params)
-    d, tau_f = _split_delay(tau, T)
+    d, tau_f = split_delay(tau, T)
     if tau_f == 0.0:
         A_d, B_d = _hold_blocks(A, B, T)
         return DiscreteModel(A_d, B_d, np.zeros(3), d, T)
@@ -648,7 +633,7 @@ def frf_sampled_sensitivity(
     T = 1.0 / fs
     tau = params.tau if tau is None else float(tau)
     A, B = linearize(params)
-    d, tau_f = _split_delay(tau, T)
+    d, tau_f = split_delay(tau, T)
     z = np.exp(2j * np.pi * f / fs)
     dm = discretize(params, fs, tau)
     G = _frf_from_discrete(dm, z)

@@ -18,7 +18,6 @@ Reports are deterministic: the same inputs give the same bytes (no timestamps).
 from __future__ import annotations
 
 import base64
-import hashlib
 import html
 import io
 import json
@@ -35,6 +34,7 @@ from . import __version__
 from .errors import CubliError, CubliWarning
 from .excitation import Design, crest_factor
 from .frf import FRFData
+from .io.files import sha256_file
 from .models import NOMINAL, OUTPUT_UNITS, OUTPUTS, PARAM_INFO, EdgeParams
 
 FIT_SCHEMA = "cubli-sysid/fit"
@@ -192,15 +192,6 @@ def _value_text(v, limit: int | None = None) -> str:
     if limit is not None and len(s) > limit:
         s = s[: limit - 1] + "…"
     return s
-
-
-def sha256_file(path: str | Path) -> str:
-    """SHA-256 hex digest of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------- computations

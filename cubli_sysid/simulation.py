@@ -33,7 +33,14 @@ import numpy as np
 
 from .errors import CubliError
 from .excitation import Design
-from .models import NOMINAL, EdgeParams, closed_loop_spectral_radius, linearize, lqr_edge
+from .models import (
+    NOMINAL,
+    EdgeParams,
+    closed_loop_spectral_radius,
+    linearize,
+    lqr_edge,
+    split_delay,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from .io.hdf5 import Experiment
@@ -416,7 +423,7 @@ def integrate_piecewise_constant(
     X = x0[:, None] if single else x0.copy()
     cur = cur[:, None] if cur.ndim == 1 else cur
     T = 1.0 / fs
-    d, tau_f = _split(tau, T)
+    d, tau_f = split_delay(tau, T)
     plant = _Plant.from_params(params, friction_eps)
     sched = _rk4_substeps(plant, T, tau_f, substeps)
     n = cur.shape[0]
@@ -437,14 +444,6 @@ def integrate_piecewise_constant(
 def _stamps_ns(start_ns: int, n: np.ndarray, fs: float) -> np.ndarray:
     """Absolute instants [ns] of samples ``n`` (int array) of a log starting at ``start_ns``."""
     return start_ns + np.round(np.asarray(n, dtype=np.int64) * (1e9 / fs)).astype(np.int64)
-
-
-def _split(tau: float, T: float) -> tuple[int, float]:
-    d = int(math.floor(tau / T + 1e-12))
-    tau_f = tau - d * T
-    if tau_f < 1e-12 * T:
-        tau_f = 0.0
-    return d, tau_f
 
 
 # --------------------------------------------------------------------------- simulator
@@ -567,7 +566,7 @@ def simulate_edge(
     delay_ns = np.round((settings.receive_delay + settings.receive_jitter * jitter) * 1e9)
 
     plant = _Plant.from_params(plant_p, settings.friction_eps)
-    d, tau_f = _split(plant_p.tau, T)
+    d, tau_f = split_delay(plant_p.tau, T)
     sched = _rk4_substeps(plant, T, tau_f, settings.substeps)
     early = any(which == 0 for _, which in sched)
     rk = _RK4(plant, R)

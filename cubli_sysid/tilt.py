@@ -34,7 +34,6 @@ bias ``b`` leaves a tilt error of about ``tau_c |b|``.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -123,13 +122,10 @@ def imu_layout_from_mapping(table: Mapping, origin: str = "imu") -> ImuLayout:
 
 def read_imu_layout(path: str | Path) -> ImuLayout:
     """Read the ``[imu]`` table of a 3D parameter file (default layout if absent)."""
+    from .io.files import load_toml
+
     p = Path(path)
-    if not p.is_file():
-        raise CubliError(f"parameter file not found: {p}")
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CubliError(f"{p}: not a valid TOML file: {exc}") from None
+    doc = load_toml(p, "parameter file")
     if "imu" not in doc:
         return ImuLayout()
     return imu_layout_from_mapping(doc["imu"], origin=f"{p}: [imu]")

@@ -166,7 +166,7 @@ def test_field_paths_and_maps(tmp_path):
     with pytest.raises(CubliError, match="'topic'"):
         read_channel_map(p)
     p.write_text("[signals.u\n")
-    with pytest.raises(CubliError, match="not valid TOML"):
+    with pytest.raises(CubliError, match="not a valid TOML file"):
         read_channel_map(p)
     with pytest.raises(CubliError, match=r"no \[signals.theta_h\] table"):
         channel_map_from_mapping({"signals": {"u": {"topic": "/x"}}}).subset(("u", "theta_h"))

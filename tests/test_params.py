@@ -130,7 +130,7 @@ BAD_FILES = [
     ("[parameters]\ng0 = nan\n", ["g0", "finite"]),
     ("[parameters]\ng0 = inf\n", ["g0", "finite"]),
     ("schema = \"cubli-sysid/edge-params\"\nK_m = 0.03\n", ["K_m", "[parameters]"]),
-    ("", ["missing [parameters]"]),
+    ("", ["is empty"]),
     ("parameters = 3\n", ["missing [parameters]"]),
     ("[parameters\nK_m = 0.03\n", ["not a valid TOML"]),
     ("[parameters]\nK_m = 0.03\nK_m = 0.04\n", ["not a valid TOML"]),

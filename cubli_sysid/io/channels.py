@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CubliError
-from .files import check_input_file, data_path
+from .files import data_path, load_toml
 
 #: Time sources understood besides a field path.
 HEADER_STAMP = "header.stamp"
@@ -254,12 +254,7 @@ def channel_map_from_mapping(doc: Mapping, origin: str = "channel map") -> Chann
 
 def read_channel_map(path: str | Path) -> ChannelMap:
     """Read and validate a channel-map TOML file."""
-    p = check_input_file(path, "channel map")
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CubliError(f"{p}: not valid TOML ({exc})") from None
-    return channel_map_from_mapping(doc, origin=str(p))
+    return channel_map_from_mapping(load_toml(path, "channel map"), origin=str(path))
 
 
 def default_channel_map() -> ChannelMap:

@@ -8,8 +8,10 @@ output is refused unless ``force`` is given, and an output may never be one of t
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import tempfile
+import tomllib
 from collections.abc import Iterable, Iterator
 from importlib.resources import files
 from pathlib import Path
@@ -197,3 +199,43 @@ def atomic_output(
             raise CubliError(f"cannot write output {p}: {exc.strerror or exc}; nothing was "
                              "written") from exc
         raise
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_toml(path: str | os.PathLike[str], what: str = "TOML file") -> dict:
+    """Read a TOML file given by the user, with one-line errors.
+
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file is, for the messages ("parameter file", "channel map").
+
+    Raises
+    ------
+    CubliError
+        Missing, unreadable, empty, binary or syntactically invalid file.
+    """
+    p = check_input_file(path, what)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise CubliError(f"{what} {p}: cannot read ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\x00" in text:
+        raise CubliError(f"{p}: not a text TOML file (binary content)")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CubliError(f"{p}: not a valid TOML file: {exc}") from None
