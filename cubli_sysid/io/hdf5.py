@@ -343,6 +343,22 @@ def _not_experiment(path: str | Path, fh: h5py.File, schema: str) -> str:
             "through a channel map")
 
 
+def _experiment_header(fh: h5py.File, path: str | Path) -> tuple[float, h5py.Group, Design]:
+    """Check an experiment file's schema, version and fs; return fs, /design and its Design."""
+    schema = _attr(fh, "schema", str, required=False, default="")
+    if schema != EXPERIMENT_SCHEMA:
+        raise CubliError(_not_experiment(path, fh, schema))
+    version = _attr(fh, "schema_version", int, required=False, default=1)
+    if version > SCHEMA_VERSION:
+        raise CubliError(f"{path}: schema_version {version} is newer than this tool reads")
+    fs = _attr(fh, "fs", float)
+    dg = safe_child(fh, "design", h5py.Group)
+    design = read_design_group(dg)
+    if abs(fs - design.fs) > 1e-9 * fs:
+        raise CubliError(f"{path}: file fs {fs} Hz differs from the design's {design.fs} Hz")
+    return fs, dg, design
+
+
 def read_experiment(
     path: str | Path, signals: Sequence[str] | None = None
 ) -> Experiment:
@@ -356,16 +372,7 @@ def read_experiment(
         are required).
     """
     with open_h5(path, "experiment") as fh:
-        schema = _attr(fh, "schema", str, required=False, default="")
-        if schema != EXPERIMENT_SCHEMA:
-            raise CubliError(_not_experiment(path, fh, schema))
-        version = _attr(fh, "schema_version", int, required=False, default=1)
-        if version > SCHEMA_VERSION:
-            raise CubliError(f"{path}: schema_version {version} is newer than this tool reads")
-        fs = _attr(fh, "fs", float)
-        design = read_design_group(safe_child(fh, "design", h5py.Group))
-        if abs(fs - design.fs) > 1e-9 * fs:
-            raise CubliError(f"{path}: file fs {fs} Hz differs from the design's {design.fs} Hz")
+        fs, _, design = _experiment_header(fh, path)
         meta_txt = _attr(fh, "metadata", str, required=False, default="{}")
         try:
             metadata = json.loads(meta_txt)
@@ -475,18 +482,8 @@ def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[Experi
         Signals each realization must have.
     """
     with open_h5(path, "experiment") as fh:
-        schema = _attr(fh, "schema", str, required=False, default="")
-        if schema != EXPERIMENT_SCHEMA:
-            raise CubliError(_not_experiment(path, fh, schema))
-        version = _attr(fh, "schema_version", int, required=False, default=1)
-        if version > SCHEMA_VERSION:
-            raise CubliError(f"{path}: schema_version {version} is newer than this tool reads")
-        fs = _attr(fh, "fs", float)
-        dg = safe_child(fh, "design", h5py.Group)
-        design = read_design_group(dg)
+        fs, dg, design = _experiment_header(fh, path)
         design_r = read_array(dg, "r", ndim=2, required=False)
-        if abs(fs - design.fs) > 1e-9 * fs:
-            raise CubliError(f"{path}: file fs {fs} Hz differs from the design's {design.fs} Hz")
         try:
             metadata = json.loads(_attr(fh, "metadata", str, required=False, default="{}"))
         except json.JSONDecodeError:
