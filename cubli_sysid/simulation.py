@@ -135,17 +135,10 @@ class SimSettings:
         nonneg = ("friction_eps", "input_noise", "gyro_noise", "tilt_noise", "wheel_noise",
                   "quantization", "initial_tilt", "idle_before", "idle_after",
                   "receive_delay", "receive_jitter")
-        for name in nonneg + ("fall_limit",):
+        optional = ("coulomb", "delay")  # None: take the plant parameters' value
+        for name in nonneg + ("fall_limit",) + optional:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise CubliError(f"simulation setting {name} must be a number, got {v!r}")
-            v = float(v)
-            if not math.isfinite(v) or v < 0:
-                raise CubliError(f"simulation setting {name} must be finite and >= 0, got {v}")
-            object.__setattr__(self, name, v)
-        for name in ("coulomb", "delay"):
-            v = getattr(self, name)
-            if v is None:
+            if v is None and name in optional:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise CubliError(f"simulation setting {name} must be a number, got {v!r}")

@@ -107,29 +107,32 @@ def format_field_path(path: tuple[str | int, ...]) -> str:
     return s
 
 
+def _sec_nanosec(value: Any) -> tuple[Any, Any] | None:
+    """``(sec, nanosec)`` of a ``{sec, nanosec}`` / ``{sec, nsec}`` record, else None."""
+    for ns_key in ("nanosec", "nsec"):
+        try:
+            return get_field(value, ("sec",)), get_field(value, (ns_key,))
+        except KeyError:
+            continue
+    return None
+
+
 def stamp_seconds(value: Any) -> float:
     """Seconds of a stamp value: a number, or a ``{sec, nanosec}`` / ``{sec, nsec}`` record."""
     if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
         return float(value)
-    for ns_key in ("nanosec", "nsec"):
-        try:
-            sec = get_field(value, ("sec",))
-            ns = get_field(value, (ns_key,))
-        except KeyError:
-            continue
-        return float(sec) + 1e-9 * float(ns)
-    raise CubliError(f"time stamp {value!r} is neither a number nor a {{sec, nanosec}} record")
+    parts = _sec_nanosec(value)
+    if parts is None:
+        raise CubliError(
+            f"time stamp {value!r} is neither a number nor a {{sec, nanosec}} record")
+    return float(parts[0]) + 1e-9 * float(parts[1])
 
 
 def stamp_nanoseconds(value: Any) -> int:
     """Like :func:`stamp_seconds` but exact integer nanoseconds."""
-    for ns_key in ("nanosec", "nsec"):
-        try:
-            sec = get_field(value, ("sec",))
-            ns = get_field(value, (ns_key,))
-        except KeyError:
-            continue
-        return int(sec) * 1_000_000_000 + int(ns)
+    parts = _sec_nanosec(value)
+    if parts is not None:
+        return int(parts[0]) * 1_000_000_000 + int(parts[1])
     return int(round(stamp_seconds(value) * 1e9))
 
 
