@@ -590,6 +590,11 @@ def interpolate_amplitudes(
 # --------------------------------------------------------------------------- the design
 
 
+#: Crest factor that ``--phases minimized`` reliably reaches on flat spectra (measured
+#: 1.38-1.43 on the default design), used for the hint of the --max-current check.
+MINIMIZED_CREST = 1.45
+
+
 def design_multisine(
     fs: float = 50.0,
     f_min: float = 0.1,
@@ -735,9 +740,16 @@ def design_multisine(
     peaks = np.max(np.abs(r), axis=-1)
     worst = int(np.argmax(peaks))
     if peaks[worst] > max_current:
+        # minimized phases reach a crest factor of about 1.4 (never below 1): suggest them
+        # only where they can help, and say which rms would fit otherwise
+        rms_fit = max_current / (MINIMIZED_CREST if phases == "minimized"
+                                 else float(np.max(peaks / rms)))
+        hint = (f"lower --rms to at most {rms_fit:.3g} A"
+                + (" or use --phases minimized" if phases != "minimized"
+                   and rms * MINIMIZED_CREST <= max_current else ""))
         raise CubliError(
             f"the design's peak {peaks[worst]:.4g} A (realization {worst}) exceeds "
-            f"--max-current {max_current:g} A; lower --rms or use --phases minimized"
+            f"--max-current {max_current:g} A; {hint}"
         )
     extra.update({
         "line_type": lines,

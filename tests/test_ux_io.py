@@ -342,3 +342,17 @@ def test_fit_and_report_outputs_need_their_suffix(cli, tmp_path):
     r = cli("report", frf, "-o", tmp_path / "r.pdf", "--format", "html")
     assert r.code == 2 and "--format html contradicts" in r.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.h5"]
+
+
+def test_max_current_hint_suggests_only_what_can_work(cli, tmp_path):
+    r = cli("design", "-o", tmp_path / "a.h5", "--max-current", "0.1")
+    assert r.code == 2 and "lower --rms to at most" in r.stderr
+    assert "minimized" not in r.stderr  # 0.15 A rms needs a peak of at least ~0.2 A
+    r = cli("design", "-o", tmp_path / "b.h5", "--max-current", "0.3")
+    assert r.code == 2 and "or use --phases minimized" in r.stderr
+    r = cli("design", "-o", tmp_path / "c.h5", "--max-current", "0.3", "--phases", "minimized")
+    assert r.code == 0, r.stderr
+    rms_fit = float(cli("design", "-o", tmp_path / "d.h5", "--max-current", "0.1")
+                    .stderr.split("at most ")[1].split(" A")[0])
+    r = cli("design", "-o", tmp_path / "d.h5", "--max-current", "0.1", "--rms", str(rms_fit))
+    assert r.code == 0, r.stderr  # the suggested rms does fit
