@@ -77,6 +77,14 @@ def _print_summary(frf, output: Path) -> None:  # noqa: ANN001
     for name, v in s["outputs"].items():
         t.add_row(name, f"{v['snr_db']:.1f}", f"{v['total_over_noise_db']:.1f}")
     out.print(t)
+    if s.get("detection"):
+        out.print("detection lines, median power/noise [dB] (about 0 without distortion; "
+                  "odd: odd nonlinearities, even: even ones):", markup=False, soft_wrap=True)
+        for name, v in s["detection"].items():
+            odd = "-" if v["odd_db"] is None else f"{v['odd_db']:.1f}"
+            even = "-" if v["even_db"] is None else f"{v['even_db']:.1f}"
+            out.print(f"  {name}: odd {odd} ({v['odd_lines']} lines), even {even} "
+                      f"({v['even_lines']} lines)", markup=False, soft_wrap=True)
     for m in q.get("realizations", []):
         when = f"t = {m['t_start']:.3f} s" if m.get("t_start") is not None \
             else f"sample {m['start_sample']}"

@@ -7,7 +7,7 @@ This module holds the :class:`FRFData` container and the estimator
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +17,112 @@ from .excitation import Design
 
 #: Default outputs of an edge experiment.
 OUTPUTS_DEFAULT = ("theta_h", "omega_h", "omega_w")
+
+
+@dataclass(frozen=True)
+class DetectionData:
+    """Levels at the unexcited detection lines (random-odd / odd multisine analysis).
+
+    Attributes
+    ----------
+    lines : ndarray of int, shape (D,)
+        Detection DFT bins (unexcited bins inside the band).
+    f : ndarray, shape (D,)
+        Their frequencies [Hz].
+    signals : tuple of str
+        Row names: the input first, then the outputs.
+    power : ndarray, shape (nz, D)
+        ``mean_r |X^[r](k)|^2`` with ``X^[r] = mean_p X^[r,p]`` (period-mean spectrum,
+        amplitude scaling of :func:`period_spectra`) [signal unit^2].
+    noise : ndarray, shape (nz, D)
+        Noise variance of that period mean, ``mean_r sum_p |X^[r,p] - X^[r]|^2 /
+        (P (P-1))`` [signal unit^2]. With noise only, ``E power = E noise``.
+    """
+
+    lines: np.ndarray
+    f: np.ndarray
+    signals: tuple[str, ...]
+    power: np.ndarray
+    noise: np.ndarray
+
+    @property
+    def odd(self) -> np.ndarray:
+        """Mask of odd detection bins (odd left-out lines: odd nonlinearities), shape (D,)."""
+        return np.asarray(self.lines) % 2 == 1
+
+    @property
+    def even(self) -> np.ndarray:
+        """Mask of even detection bins (even nonlinearities), shape (D,)."""
+        return ~self.odd
+
+    @property
+    def ratio_db(self) -> np.ndarray:
+        """``10 log10(power / noise)`` [dB], shape (nz, D); about 0 dB without distortion."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return 10 * np.log10(self.power / self.noise)
+
+    def signal_index(self, name: str) -> int:
+        """Row of signal ``name`` (raises CubliError listing the signals)."""
+        try:
+            return self.signals.index(name)
+        except ValueError:
+            raise CubliError(f"signal {name!r} not in the detection data; it has "
+                             f"{', '.join(self.signals)}") from None
+
+    def summary(self) -> dict:
+        """Per signal: median ratio [dB] at odd and even detection lines and line counts.
+
+        Returns
+        -------
+        dict
+            ``{name: {"odd_db": float|None, "even_db": float|None, "odd_lines": int,
+            "even_lines": int}}`` (None when there is no line of that kind).
+        """
+        r = self.ratio_db
+        odd, even = self.odd, self.even
+        res = {}
+        for i, name in enumerate(self.signals):
+            res[name] = {
+                "odd_db": float(np.nanmedian(r[i, odd])) if odd.any() else None,
+                "even_db": float(np.nanmedian(r[i, even])) if even.any() else None,
+                "odd_lines": int(odd.sum()), "even_lines": int(even.sum()),
+            }
+        return res
+
+
+def detection_from_spectra(X: np.ndarray, fs: float, N: int, lines: np.ndarray,
+                           signals: Sequence[str]) -> DetectionData:
+    """Power and noise variance of the period mean at detection lines.
+
+    Parameters
+    ----------
+    X : ndarray, shape (R, P, nz, D), complex
+        Period spectra at the detection lines (as from :func:`period_spectra`; no phase
+        alignment is needed, both statistics are phase invariant per realization).
+    fs : float
+        Sample rate [Hz].
+    N : int
+        Samples per period.
+    lines : ndarray of int, shape (D,)
+        Detection bins.
+    signals : sequence of str
+        Names of the nz rows (input first, then outputs).
+
+    Returns
+    -------
+    DetectionData
+    """
+    X = np.asarray(X, dtype=complex)
+    R, P, nz, D = X.shape
+    if P < 2:
+        raise CubliError(f"{P} period per realization: the detection-line noise variance "
+                         "needs at least 2 periods (too few periods)")
+    Xr = X.mean(axis=1)  # (R, nz, D)
+    power = np.mean(np.abs(Xr) ** 2, axis=0)
+    noise = np.mean(np.sum(np.abs(X - Xr[:, None]) ** 2, axis=1), axis=0) / (P * (P - 1))
+    lines = np.asarray(lines, dtype=np.int64)
+    return DetectionData(lines=lines, f=lines * (fs / N), signals=tuple(signals),
+                         power=power, noise=noise)
 
 
 @dataclass(frozen=True)
@@ -55,6 +161,9 @@ class FRFData:
         Name of the input signal.
     quality : dict
         Data-quality facts (realization starts, dropped samples, warnings...).
+    detection : DetectionData, optional
+        Power and noise at the design's unexcited detection lines (only when the design
+        has detection lines); see :func:`detection_from_spectra`.
     """
 
     fs: float
@@ -74,6 +183,7 @@ class FRFData:
     G_realizations: np.ndarray | None = None
     input: str = "u"
     quality: dict = field(default_factory=dict)
+    detection: DetectionData | None = None
 
     @property
     def var_nonlinear(self) -> np.ndarray:
@@ -139,6 +249,7 @@ def realization_spectra(
     reference: str | None = "r",
     index: int = 0,
     reference_spectrum: np.ndarray | None = None,
+    detection_out: list | None = None,
 ) -> np.ndarray:
     """Reference-aligned period spectra of one realization.
 
@@ -158,6 +269,10 @@ def realization_spectra(
     reference_spectrum : ndarray, shape (F,), complex, optional
         ``R^[r](k)`` already computed by the caller (the period mean of
         :func:`period_spectra` of the logged reference); spares reading it again.
+    detection_out : list, optional
+        If given and the design has detection lines, the (unaligned) period spectra at
+        ``design.detection_lines``, shape (P, nz, D), are appended to it; they come from
+        the same FFT as the excited lines.
 
     Returns
     -------
@@ -171,10 +286,15 @@ def realization_spectra(
                          f"(have {', '.join(realization)})")
     need = (Pt + P) * N
     lines = np.asarray(design.lines, dtype=np.int64)
+    F = lines.size
+    det = np.asarray(design.detection_lines, dtype=np.int64)
+    want_det = detection_out is not None and det.size > 0
+    all_lines = np.concatenate([lines, det]) if want_det else lines
     use_ref = reference is not None and reference in realization
     Rk = None if reference_spectrum is None else np.asarray(reference_spectrum, dtype=complex)
     # one signal at a time (peak memory: one signal and its spectrum, not the realization)
-    X = np.empty((len(signals), P, lines.size), dtype=complex)
+    X = np.empty((len(signals), P, F), dtype=complex)
+    Xd = np.empty((P, len(signals), det.size), dtype=complex) if want_det else None
     for j, s in enumerate(signals):
         x = np.asarray(realization[s], dtype=float)
         if x.ndim != 1:
@@ -189,7 +309,10 @@ def realization_spectra(
             bad = int(np.flatnonzero(~np.isfinite(x[:need]))[0])
             raise CubliError(f"realization {index}: signal {s!r} has a non-finite value at "
                              f"sample {bad}")
-        X[j] = period_spectra(x[:need], N, lines, skip=Pt, periods=P)
+        Xj = period_spectra(x[:need], N, all_lines, skip=Pt, periods=P)
+        X[j] = Xj[:, :F]
+        if want_det:
+            Xd[:, j] = Xj[:, F:]
         if use_ref and s == reference and reference_spectrum is None:
             Rk = X[j].mean(axis=0)
         del x
@@ -201,6 +324,8 @@ def realization_spectra(
     if np.any(np.abs(Rk) == 0):
         raise CubliError(f"realization {index}: reference {reference!r} has no power at an "
                          "excited line; cannot align phases")
+    if want_det:
+        detection_out.append(Xd)
     return np.swapaxes(X, 0, 1) * np.exp(-1j * np.angle(Rk))
 
 
@@ -323,19 +448,31 @@ def estimate_frf(
         raise CubliError(f"input {input!r} is also listed as an output")
     signals = (input, *outputs)
     Z = []
+    Xd: list = []
     it = iter(indices) if indices is not None else None
     for k, rz in enumerate(realizations):  # one at a time: a sequence or a (lazy) iterable
         i = k if it is None else next(it, None)
         if i is None:
             raise CubliError(f"{k + 1} realizations but only {k} indices")
-        Z.append(realization_spectra(design, rz, signals, reference, i))
+        Z.append(realization_spectra(design, rz, signals, reference, i, detection_out=Xd))
     if not Z:
         raise CubliError("no realizations to estimate from")
     if it is not None and next(it, None) is not None:
         raise CubliError(f"{len(Z)} realizations but more indices")
     Z = np.stack(Z)
-    return frf_from_spectra(Z, design.fs, design.samples_per_period, design.lines, outputs,
-                            input=input, quality=quality)
+    frf = frf_from_spectra(Z, design.fs, design.samples_per_period, design.lines, outputs,
+                           input=input, quality=quality)
+    return _with_detection(frf, design, Xd, signals)
+
+
+def _with_detection(frf: FRFData, design: Design, Xd: list,
+                    signals: Sequence[str]) -> FRFData:
+    """``frf`` with :class:`DetectionData` from collected detection spectra (if any)."""
+    if not Xd:
+        return frf
+    det = detection_from_spectra(np.stack(Xd), design.fs, design.samples_per_period,
+                                 design.detection_lines, signals)
+    return replace(frf, detection=det)
 
 
 def frf_summary(frf: FRFData) -> dict:
@@ -345,7 +482,10 @@ def frf_summary(frf: FRFData) -> dict:
     -------
     dict
         ``{"lines": F, "f_min": ..., "f_max": ..., "outputs": {name: {"snr_db": ...,
-        "total_over_noise_db": ...}}}``.
+        "total_over_noise_db": ...}}}``. With detection data, each output also has
+        ``detection_odd_db`` / ``detection_even_db`` (median power/noise ratio at odd /
+        even detection lines, None if there is none) and ``"detection"`` holds
+        :meth:`DetectionData.summary` (input included).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         ton = 10 * np.log10(frf.var_total / frf.var_noise)
@@ -358,9 +498,17 @@ def frf_summary(frf: FRFData) -> dict:
             "snr_noise_db": float(np.nanmedian(snr_n[i])),
             "total_over_noise_db": float(np.nanmedian(ton[i])),
         }
-    return {"lines": int(frf.lines.size), "f_min": float(frf.f.min()),
-            "f_max": float(frf.f.max()), "realizations": frf.realizations,
-            "periods": frf.periods, "outputs": outs}
+    res = {"lines": int(frf.lines.size), "f_min": float(frf.f.min()),
+           "f_max": float(frf.f.max()), "realizations": frf.realizations,
+           "periods": frf.periods, "outputs": outs}
+    if frf.detection is not None:
+        ds = frf.detection.summary()
+        for name in outs:
+            if name in ds:
+                outs[name]["detection_odd_db"] = ds[name]["odd_db"]
+                outs[name]["detection_even_db"] = ds[name]["even_db"]
+        res["detection"] = ds
+    return res
 
 
 def estimate_logs(
@@ -399,15 +547,17 @@ def estimate_logs(
                                reference=reference) as st:
             if st is not None:
                 Z = []
+                Xd: list = []
                 for i, rz, Rk in st.realizations():
                     Z.append(realization_spectra(st.design, rz, (input, *outs), reference, i,
-                                                 reference_spectrum=Rk))
+                                                 reference_spectrum=Rk, detection_out=Xd))
                     st.record_spectra(i, Z[-1])
                 quality = st.quality()
                 quality["max_dropped"] = int(max_dropped)
                 dsg = st.design
                 frf = frf_from_spectra(np.stack(Z), dsg.fs, dsg.samples_per_period,
                                        dsg.lines, outs, input=input, quality=quality)
+                frf = _with_detection(frf, dsg, Xd, (input, *outs))
     if frf is None:
         exp = load_experiment(plist, design=design, channels=channels, input=input,
                               outputs=outs, reference=reference, max_dropped=max_dropped)

@@ -307,9 +307,74 @@ def correlation_figure(
     return fig
 
 
+def detection_figure(
+    signals: Sequence[str],
+    f_excited: np.ndarray,
+    excited: Mapping[str, np.ndarray],
+    f_detection: np.ndarray,
+    odd: np.ndarray,
+    power: Mapping[str, np.ndarray],
+    noise: Mapping[str, np.ndarray],
+    units: Mapping[str, str] | None = None,
+    title: str = "nonlinear distortion at the detection lines",
+    figsize: tuple[float, float] = PAGE_FIGSIZE,
+) -> Figure:
+    """Random-odd analysis: excited, odd and even detection-line levels and the noise level.
+
+    One panel per signal (shared frequency axis), all levels in dB of the signal's unit:
+    the excited-line level ``20 log10 |X_R|`` (black dots), the detection-line levels
+    ``10 log10 power`` at odd (red) and even (blue) unexcited bins, and the noise level of
+    the period mean ``10 log10 noise`` (grey). Distortion shows as detection points above
+    the noise line.
+
+    Parameters
+    ----------
+    signals : sequence of str
+        Panel order.
+    f_excited : ndarray, shape (F,)
+        Excited frequencies [Hz].
+    excited : mapping name -> ndarray (F,), complex
+        Mean spectrum at the excited lines (``Y_R`` or ``U_R``).
+    f_detection : ndarray, shape (D,)
+        Detection-line frequencies [Hz].
+    odd : ndarray of bool, shape (D,)
+        Which detection lines are odd bins.
+    power, noise : mapping name -> ndarray (D,)
+        Detection-line power and noise variance of the period mean [unit^2].
+    units : mapping name -> str, optional
+    """
+    units = dict(units or {})
+    names = list(signals)
+    fd = np.asarray(f_detection, dtype=float)
+    odd = np.asarray(odd, dtype=bool)
+    order = np.argsort(fd)
+    fig = Figure(figsize=figsize)
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.06, top=0.93, hspace=0.12)
+    axs = np.atleast_1d(fig.subplots(max(len(names), 1), 1, sharex=True, squeeze=False)[:, 0])
+    for i, (ax, name) in enumerate(zip(axs, names, strict=False)):
+        first = i == 0
+        ax.plot(np.asarray(f_excited, dtype=float), _db_amplitude(excited[name]), "o", ms=3,
+                color="k", label="excited |X_R|" if first else None)
+        pw = _db_power(power[name])
+        ax.plot(fd[odd], pw[odd], "^", ms=3.5, color=COLORS["total"],
+                label="odd detection lines" if first else None)
+        ax.plot(fd[~odd], pw[~odd], "s", ms=3, color=COLORS["model"],
+                label="even detection lines" if first else None)
+        ax.plot(fd[order], _db_power(noise[name])[order], "-", lw=0.9, color="0.55",
+                label="noise level" if first else None)
+        u = units.get(name, "")
+        ax.set_ylabel(f"{name} [dB {u}]" if u else f"{name} [dB]")
+        ax.grid(True, alpha=0.3)
+    axs[0].legend(fontsize=7, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.0))
+    axs[-1].set_xlabel("frequency [Hz]")
+    fig.suptitle(title)
+    return fig
+
+
 #: Plot kinds a report may name, and the function drawing each.
 PLOTTERS = {
     "frf": frf_figure,
     "time": time_figure,
     "correlation": correlation_figure,
+    "detection": detection_figure,
 }

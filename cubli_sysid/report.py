@@ -610,6 +610,48 @@ def _cost_table(fit: Mapping) -> tuple[Table, str]:
     return Table("cost", "Cost validation", ("quantity", "value"), tuple(rows)), text
 
 
+def _detection_section(frf: FRFData) -> Section:
+    """Nonlinear-distortion detection at the design's unexcited lines (random-odd analysis)."""
+    from .io.hdf5 import SIGNAL_UNITS
+
+    det = frf.detection
+    summ = det.summary()
+
+    def db(v) -> str:
+        return "-" if v is None or not np.isfinite(v) else f"{v:.1f}"
+
+    rows = tuple((name, db(v["odd_db"]), str(v["odd_lines"]), db(v["even_db"]),
+                  str(v["even_lines"])) for name, v in summ.items())
+    table = Table("detection-ratios", "Detection lines: median power over noise",
+                  ("signal", "odd lines [dB]", "odd count", "even lines [dB]", "even count"),
+                  rows)
+    excited = {frf.input: frf.U_R} | {o: frf.Y_R[i] for i, o in enumerate(frf.outputs)}
+    names = [s for s in det.signals if s in excited]
+    plot = Plot(
+        key="detection-levels", title="detection lines",
+        caption=("Per signal: level at the excited lines |X_R| (black), the power of the "
+                 "period-mean spectrum at the unexcited odd (red) and even (blue) detection "
+                 "lines, and the noise variance of that period mean (grey), in dB."),
+        kind="detection",
+        data=dict(signals=names, f_excited=np.asarray(frf.f), excited=excited,
+                  f_detection=np.asarray(det.f), odd=det.odd,
+                  power={s: det.power[det.signal_index(s)] for s in names},
+                  noise={s: det.noise[det.signal_index(s)] for s in names},
+                  units={s: SIGNAL_UNITS.get(s, "") for s in names},
+                  title="nonlinear distortion at the detection lines"),
+    )
+    para = (
+        f"The design leaves {int(det.odd.sum())} odd and {int(det.even.sum())} even bins "
+        "inside the band unexcited. A linear system puts only noise there: the power of the "
+        "period-mean spectrum then equals its noise variance (sample variance over the "
+        "periods / P), a ratio of about 0 dB. Power above the noise at odd detection lines "
+        "reveals odd nonlinear distortion (e.g. a cubic term, friction), at even lines even "
+        "distortion (e.g. a square term, asymmetry). With few lines the medians scatter by "
+        "a dB or two.")
+    return Section("detection", "Nonlinear distortion at the detection lines", (para,),
+                   (table,), (plot,))
+
+
 def build_report(
     frf: FRFData,
     fit: Mapping | None = None,
@@ -777,6 +819,8 @@ def build_report(
     sections.append(Section("experiment", "Experiment summary", tuple(exp_paras),
                             tuple(exp_tables)))
     sections.append(frf_section)
+    if frf.detection is not None:
+        sections.append(_detection_section(frf))
     if sections_time is not None:
         sections.append(sections_time)
 

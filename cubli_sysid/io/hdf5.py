@@ -19,7 +19,7 @@ import numpy as np
 from .. import __version__
 from ..errors import CubliError
 from ..excitation import Design
-from ..frf import FRFData
+from ..frf import DetectionData, FRFData
 from .files import atomic_output, check_input_file
 
 #: Largest number of elements one dataset may have before the reader refuses it: 2**27
@@ -532,6 +532,14 @@ def write_frf(path: str | Path, frf: FRFData, force: bool = False,
                 g.create_dataset(name, data=getattr(frf, name))
             if frf.G_realizations is not None:
                 g.create_dataset("G_realizations", data=frf.G_realizations)
+            if frf.detection is not None:
+                det = frf.detection
+                dg = g.create_group("detection", track_order=True)
+                dg.attrs["signals"] = np.array(det.signals, dtype=h5py.string_dtype())
+                dg.create_dataset("lines", data=np.asarray(det.lines, dtype=np.int64))
+                dg.create_dataset("f", data=np.asarray(det.f, dtype=float)).attrs["unit"] = "Hz"
+                dg.create_dataset("power", data=np.asarray(det.power, dtype=float))
+                dg.create_dataset("noise", data=np.asarray(det.noise, dtype=float))
     return Path(path)
 
 
@@ -576,7 +584,30 @@ def read_frf(path: str | Path) -> FRFData:
             quality = json.loads(_attr(g, "quality", str, required=False, default="{}"))
         except json.JSONDecodeError:
             quality = {}
+        detection = _read_detection(path, g)
     return FRFData(fs=fs, samples_per_period=N, realizations=R, periods=P, outputs=outputs,
                    lines=lines, f=f, G=G, var_total=vt, var_noise=vn, cov_total=ct,
                    cov_noise=cn, U_R=U_R, Y_R=Y_R, G_realizations=Gr, input=inp,
-                   quality=quality)
+                   quality=quality, detection=detection)
+
+
+def _read_detection(path: str | Path, g: h5py.Group) -> DetectionData | None:
+    """The optional ``/frf/detection`` group (detection-line power and noise)."""
+    dg = safe_child(g, "detection", h5py.Group, required=False)
+    if dg is None:
+        return None
+    sig = dg.attrs.get("signals")
+    if sig is None:
+        raise CubliError(f"{path}:/frf/detection: missing attribute 'signals'")
+    signals = tuple(s.decode() if isinstance(s, bytes) else str(s) for s in np.atleast_1d(sig))
+    lines = read_array(dg, "lines", ndim=1, kind="i")
+    D = lines.size
+    f = read_array(dg, "f", ndim=1, shape=(D,))
+    power = read_array(dg, "power", ndim=2, shape=(len(signals), D))
+    noise = read_array(dg, "noise", ndim=2, shape=(len(signals), D))
+    for name, arr in (("f", f), ("power", power), ("noise", noise)):
+        if not np.all(np.isfinite(arr)) or (name != "f" and np.any(arr < 0)):
+            raise CubliError(f"{path}:/frf/detection/{name}: non-finite or negative values; "
+                             "re-estimate the FRF")
+    return DetectionData(lines=np.asarray(lines, dtype=np.int64), f=f, signals=signals,
+                         power=power, noise=noise)
