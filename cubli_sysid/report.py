@@ -544,9 +544,10 @@ def _param_table(fit: Mapping, truth: Mapping[str, float],
     t95 = unc.get("t95")
     t95 = float(t95) if isinstance(t95, int | float) and not isinstance(t95, bool) else None
     head = ["name", "free", "value", "std"] + (["95 % +-"] if t95 else []) + [
-        "rel. std", "nominal", "change", "change/std", "unit"]
+        "rel. std", "nominal", "change", "unit"]
+    # with a linear-model truth, the z-scores against it are the ones that mean something
     if truth:
-        head += ["truth", "(value-truth)/std"]
+        head += ["truth"] + ([] if linear else ["(value-truth)/std"])
     if linear:
         head += ["linear truth", "(value-linear)/std"]
     rows = []
@@ -559,17 +560,18 @@ def _param_table(fit: Mapping, truth: Mapping[str, float],
         unit = p.get("unit") or (PARAM_INFO[name].unit if name in PARAM_INFO else "")
         rel = std / abs(v) if std is not None and v != 0 else None
         change = (v - nom) / nom if nom not in (None, 0) else None
-        zs = (v - nom) / std if std not in (None, 0) and nom is not None else None
         row = [name, "free" if free else "fixed", _num(v), _num(std) if std is not None else
                "fixed" if not free else "–"]
         if t95:
             row.append(_num(t95 * std) if std is not None else "–")
         row += [_pct(rel).lstrip("+") if rel is not None else "–",
-                _num(nom), _pct(change), _num(zs, 3), unit]
+                _num(nom), _pct(change), unit]
         if truth:
             t = truth.get(name)
-            row += [_num(t), _num((v - t) / std, 3)
-                    if t is not None and std not in (None, 0) else "–"]
+            row.append(_num(t))
+            if not linear:
+                row.append(_num((v - t) / std, 3)
+                           if t is not None and std not in (None, 0) else "–")
         if linear:
             t = linear.get(name)
             row += [_num(t), _num((v - t) / std, 3)
