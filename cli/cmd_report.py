@@ -14,8 +14,9 @@ def report(
     fit: Path | None = typer.Argument(
         None, help="Fit JSON written by 'fit' (optional; without it the FRF alone)."
     ),
-    output: Path = typer.Option(
-        ..., "-o", "--output", help="Report file: .html (self-contained) or .pdf."
+    output: str = typer.Option(
+        ..., "-o", "--output", metavar="PATH",
+        help="Report file: .html (self-contained) or .pdf."
     ),
     experiment: Path | None = typer.Option(
         None, "--experiment", help="Experiment HDF5 file for the time-domain view."

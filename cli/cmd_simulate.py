@@ -25,7 +25,8 @@ def simulate(
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     coulomb: float | None = typer.Option(
         None, "--coulomb",
-        help="Wheel Coulomb friction torque [N m] (default: C_c of --params, else 6e-4)."),
+        help="Wheel Coulomb friction torque [N m] (default: C_c if --params sets it, else "
+             "6e-4)."),
     input_noise: float | None = typer.Option(
         None, "--input-noise", help="Std of the applied-current noise [A] (default 0.02)."),
     gyro_noise: float | None = typer.Option(

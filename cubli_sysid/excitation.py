@@ -591,7 +591,8 @@ def interpolate_amplitudes(
 
 
 #: Crest factor that ``--phases minimized`` reliably reaches on flat spectra (measured
-#: 1.38-1.43 on the default design), used for the hint of the --max-current check.
+#: 1.38-1.43 on the default design): the --max-current check suggests minimized phases
+#: only when this crest would fit.
 MINIMIZED_CREST = 1.45
 
 
@@ -742,8 +743,9 @@ def design_multisine(
     if peaks[worst] > max_current:
         # minimized phases reach a crest factor of about 1.4 (never below 1): suggest them
         # only where they can help, and say which rms would fit otherwise
-        rms_fit = max_current / (MINIMIZED_CREST if phases == "minimized"
-                                 else float(np.max(peaks / rms)))
+        rms_fit = max_current / float(np.max(peaks / rms))  # the crest does not scale
+        step = 10.0 ** (math.floor(math.log10(rms_fit)) - 2)
+        rms_fit = math.floor(rms_fit / step) * step  # 3 digits, rounded down so it fits
         hint = (f"lower --rms to at most {rms_fit:.3g} A"
                 + (" or use --phases minimized" if phases != "minimized"
                    and rms * MINIMIZED_CREST <= max_current else ""))

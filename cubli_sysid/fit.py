@@ -505,8 +505,9 @@ def cost_validation(
     the expected cost due to the stochastic nonlinear distortions (significant when
     ``nl_ratio > nl_limit``, :func:`nonlinear_ratio`),
     ``A = E{V} (1 - T_noise / T_total)`` with ``T_x = sum_k tr(W_k X_k)`` over the noise
-    and the total covariance (for sample-variance weights ``T_noise`` is scaled by the
-    unbiasing ``(M-1)/M``). ``A`` is estimated from the same ``R - 1`` dof total
+    and the total covariance (``T_noise`` is scaled to the mean of ``T_total`` without
+    distortions: by ``(M-1)/M`` for sample-variance weights, by ``M/(M-ny)`` for the
+    inverse of an M-dof noise covariance). ``A`` is estimated from the same ``R - 1`` dof total
     covariances as ``E{V}`` and scales with it, so the spread at that boundary is taken
     as ``std (1 + A / E{V})``::
 
@@ -549,6 +550,12 @@ def cost_validation(
             N = frf.cov_noise[:, rows][:, :, rows]
             t_noise = float(np.sum(np.real(np.einsum(
                 "fij,fjk,fik->f", Linv, N, np.conj(Linv)))))
+            # tr(C_n^-1 S) with the inverse of an M-dof sample covariance has the mean
+            # M / (M - ny) tr(C^-1 S): scale the noise trace alike, so that the share is
+            # about 0 without distortions
+            M, ny_w = weighting.dof, len(rows)
+            if M > ny_w:
+                t_noise *= M / (M - ny_w)
         else:
             M = weighting.dof
             t_noise = float(np.sum(frf.var_noise[rows] / frf.var_total[rows])) * (M - 1) / M

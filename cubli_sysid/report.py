@@ -834,7 +834,8 @@ def build_report(
         if not fit.get("converged", True):
             warns.append("the fit did not converge: "
                          f"{_value_text(fit.get('message', 'no message'))}")
-        if str(fit.get("verdict", "")).lower() == "model error":
+        within = bool((fit.get("validation") or {}).get("within_nonlinear"))
+        if str(fit.get("verdict", "")).lower() == "model error" and not within:
             warns.append("cost validation: model error (the cost is far above its "
                          "expectation for a correct model)")
         for w in fit.get("warnings") or []:

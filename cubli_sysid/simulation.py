@@ -442,6 +442,10 @@ def _stamps_ns(start_ns: int, n: np.ndarray, fs: float) -> np.ndarray:
 # --------------------------------------------------------------------------- simulator
 
 
+#: Largest input delay the simulator takes [samples] (any stabilised loop has far less).
+MAX_DELAY_SAMPLES = 100
+
+
 def coulomb_equivalent_damping(omega_w: np.ndarray, C_c: float, eps: float) -> float:
     """Viscous damping equivalent to the wheel's Coulomb friction: its Bussgang gain.
 
@@ -530,6 +534,10 @@ def simulate_edge(
             f"must be below one sample period ({T} s)"
         )
     K = np.asarray(lqr_edge(controller_params, fs).K, dtype=float)
+    if plant_p.tau * fs > MAX_DELAY_SAMPLES:
+        raise CubliError(
+            f"input delay tau = {plant_p.tau:g} s is {plant_p.tau * fs:.0f} samples at "
+            f"{fs:g} Hz; the simulator takes at most {MAX_DELAY_SAMPLES} samples")
     rho = closed_loop_spectral_radius(plant_p, K, fs)
     if rho >= 1.0:
         raise CubliError(
@@ -722,13 +730,14 @@ def simulate_files(
     """``cubli-sysid simulate``: read the design (and parameter files), simulate, write.
 
     Options left at ``None`` take the defaults of :class:`SimSettings`, except the
-    Coulomb friction, which is the parameter file's ``C_c`` when ``--params`` gives a
-    non-zero one, and the delay, which is the parameter file's ``tau``. ``no_noise``
+    Coulomb friction, which is the parameter file's ``C_c`` when its ``[parameters]``
+    table has that key (0 included, as a fitted file has), and the delay, which is the
+    parameter file's ``tau``. ``no_noise``
     zeroes every noise and the initial tilt; ``no_friction`` the Coulomb friction.
     The output must not exist (unless ``force``) and must not be an input; it is
     checked before the simulation runs.
     """
-    from .io.files import check_output_path
+    from .io.files import check_output_path, load_toml
     from .io.hdf5 import read_design
     from .models import read_params
 
@@ -755,8 +764,9 @@ def simulate_files(
         changes["coulomb"] = 0.0
     elif coulomb is not None:
         changes["coulomb"] = coulomb
-    elif params_path is not None:  # the file's C_c, 0 included (e.g. a fitted plant)
-        changes["coulomb"] = None
+    elif params_path is not None and "C_c" in (
+            load_toml(params_path, "parameter file").get("parameters") or {}):
+        changes["coulomb"] = None  # the file's C_c, 0 included (e.g. a fitted plant)
     try:
         settings = dataclasses.replace(SimSettings(), **changes)
     except CubliError as exc:

@@ -328,6 +328,10 @@ def test_small_model_error_tolerated_only_below_nonlinear_level():
         t_total += np.real(np.trace(W @ frf.cov_total[k]))
     v = nl.validation
     assert v["nonlinear"] and t_noise == pytest.approx(3 * frf.f.size)
+    # the inverse of an M-dof sample covariance inflates tr(W S) by M / (M - ny) on
+    # average: the noise trace is scaled alike, so that the share is ~0 without distortion
+    M = frf.realizations * (frf.periods - 1)
+    t_noise *= M / (M - 3)
     assert v["nonlinear_share"] == pytest.approx(1 - t_noise / t_total, rel=1e-9)
     assert v["allowance"] == pytest.approx(nl.expected_cost * (1 - t_noise / t_total),
                                            rel=1e-9)

@@ -20,3 +20,21 @@ def test_params_file_friction_is_used_as_written(cli, tmp_path):
         r = cli("simulate", d, "-o", out, *extra)
         assert r.code == 0, r.stderr
         assert read_experiment(out).metadata["true_params"]["C_c"] == want, extra
+
+
+def test_params_file_without_friction_key_keeps_the_default(cli, tmp_path):
+    d = write_design(tmp_path / "d.h5", design_multisine(
+        fs=50, f_min=0.5, f_max=5, df=0.5, realizations=2, periods=2))
+    km = tmp_path / "km.toml"
+    km.write_text("[parameters]\nK_m = 0.0251\n")
+    r = cli("simulate", d, "-o", tmp_path / "e.h5", "--params", km)
+    assert r.code == 0, r.stderr
+    assert read_experiment(tmp_path / "e.h5").metadata["true_params"]["C_c"] == DEFAULT_COULOMB
+
+
+def test_absurd_delay_is_refused_quickly(cli, tmp_path):
+    d = write_design(tmp_path / "d.h5", design_multisine(
+        fs=50, f_min=0.5, f_max=5, df=0.5, realizations=2, periods=2))
+    for delay in ("100", "1e9"):
+        r = cli("simulate", d, "-o", tmp_path / "e.h5", "--delay", delay)
+        assert r.code == 2 and "at most 100 samples" in r.stderr, r.stderr

@@ -356,3 +356,11 @@ def test_max_current_hint_suggests_only_what_can_work(cli, tmp_path):
                     .stderr.split("at most ")[1].split(" A")[0])
     r = cli("design", "-o", tmp_path / "d.h5", "--max-current", "0.1", "--rms", str(rms_fit))
     assert r.code == 0, r.stderr  # the suggested rms does fit
+
+
+def test_report_output_naming_a_directory_is_refused(cli, tmp_path):
+    frf = tmp_path / "f.h5"
+    frf.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 64)
+    r = cli("report", frf, "-o", f"{tmp_path}/rr/", "--format", "html")
+    assert r.code == 2 and "names a directory" in r.stderr
+    assert not (tmp_path / "rr").exists()
