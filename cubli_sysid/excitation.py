@@ -1,4 +1,4 @@
-"""Random-phase multisine excitations (paper eq. 25, with the brief's correction).
+"""Random-phase multisine excitations (paper eq. 25, lines at ``k fs / N``).
 
 One period of realization ``r`` is::
 
@@ -31,7 +31,7 @@ from .io.files import sha256_file
 
 @dataclass(frozen=True)
 class Design:
-    """A multisine experiment design (the ``/design`` group of the brief, section 4).
+    """A multisine experiment design (the ``/design`` group, ``docs/design.md``).
 
     Attributes
     ----------

@@ -224,7 +224,7 @@ class FitResult:
         return rows
 
     def to_json_dict(self) -> dict[str, Any]:
-        """The fit JSON document (brief section 4; format in ``docs/fit.md``)."""
+        """The fit JSON document (format in ``docs/fit.md``)."""
         from . import __version__
 
         params = {}

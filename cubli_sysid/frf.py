@@ -127,7 +127,7 @@ def detection_from_spectra(X: np.ndarray, fs: float, N: int, lines: np.ndarray,
 
 @dataclass(frozen=True)
 class FRFData:
-    """An estimated FRF ``u -> outputs`` with its uncertainty (brief section 4, ``/frf``).
+    """An estimated FRF ``u -> outputs`` with its uncertainty (the ``/frf`` group, ``docs/frf-file.md``).
 
     Attributes
     ----------

@@ -35,7 +35,7 @@ OUTPUTS: tuple[str, ...] = ("theta_h", "omega_h", "omega_w")
 #: Units of the outputs.
 OUTPUT_UNITS: dict[str, str] = {"theta_h": "rad", "omega_h": "rad/s", "omega_w": "rad/s"}
 
-#: Parameters a fit may estimate (brief: eta), plus the input delay.
+#: Parameters a fit may estimate (the paper's eta, eq. 22), plus the input delay.
 FIT_PARAMETERS: tuple[str, ...] = ("K_m", "C_w", "Theta", "Theta_w", "l_h", "tau")
 
 
@@ -324,7 +324,7 @@ def _ab_from_primitives(a: float, w: float, mgl: float, K_m: float, C_w: float):
 
 
 def linearize(params: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
-    """Linearisation at upright (paper eq. 23, brief section 2).
+    """Linearisation at upright (paper eq. 23).
 
     Returns
     -------

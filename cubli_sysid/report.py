@@ -4,7 +4,7 @@ The report is built in three separate steps:
 
 1. :func:`build_report` collects the content as data (:class:`ReportContent`: sections of
    paragraphs, tables and plot specifications) from an :class:`~cubli_sysid.frf.FRFData`, an
-   optional fit dict (the fit JSON of the brief, section 4), an optional design and
+   optional fit dict (the fit JSON of ``docs/fit.md``), an optional design and
    experiment. :func:`collect_report` reads those from files first.
 2. :func:`render_html` turns the content into one self-contained HTML page (inline CSS,
    figures as base64 PNG, no external reference of any kind: it opens offline).
@@ -670,7 +670,7 @@ def build_report(
     ----------
     frf : FRFData
     fit : dict, optional
-        A fit dict (fit JSON, brief section 4); without it the report covers the FRF alone.
+        A fit dict (fit JSON, ``docs/fit.md``); without it the report covers the FRF alone.
     design : Design, optional
         The experiment design (from the FRF or experiment file).
     experiment : io.hdf5.Experiment, optional

@@ -1,4 +1,4 @@
-"""Channel maps: where each signal lives in a log (brief section 4, docs/channel-map.md).
+"""Channel maps: where each signal lives in a log (docs/channel-map.md).
 
 A channel map is a TOML file with one table per signal::
 

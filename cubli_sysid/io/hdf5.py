@@ -1,4 +1,4 @@
-"""HDF5 files of the workbench: design, experiment and FRF (brief section 4).
+"""HDF5 files of the workbench: design, experiment and FRF (formats in ``docs/``).
 
 Readers treat every file as untrusted: external links, external raw storage and
 virtual datasets (which would read other files) are refused, and dataset sizes are
@@ -285,7 +285,7 @@ class Experiment:
 
 def write_experiment(path: str | Path, exp: Experiment, force: bool = False,
                      inputs: Sequence[str | Path] = ()) -> Path:
-    """Write an experiment HDF5 file (brief section 4)."""
+    """Write an experiment HDF5 file (layout in ``docs/simulator.md``)."""
     with atomic_output(path, force=force, inputs=inputs) as tmp:
         with h5py.File(tmp, "w", track_order=True) as fh:
             fh.attrs["schema"] = EXPERIMENT_SCHEMA

@@ -1,6 +1,6 @@
 """From any log to an :class:`~cubli_sysid.io.hdf5.Experiment` (docs/estimate.md).
 
-Accepted logs: experiment HDF5 files (brief section 4), MCAP files (ROS 2 CDR or JSON),
+Accepted logs: experiment HDF5 files (``docs/simulator.md``), MCAP files (ROS 2 CDR or JSON),
 rosbag2 directories, and foreign HDF5 files (MATLAB v7.3 ``.mat`` included) read through a
 channel map. Several logs may be given; realizations may be split over them in any way.
 
