@@ -127,7 +127,7 @@ def detection_from_spectra(X: np.ndarray, fs: float, N: int, lines: np.ndarray,
 
 @dataclass(frozen=True)
 class FRFData:
-    """An estimated FRF ``u -> outputs`` with its uncertainty (the ``/frf`` group, ``docs/frf-file.md``).
+    """An estimated FRF ``u -> outputs`` with its uncertainty (``/frf``, docs/frf-file.md).
 
     Attributes
     ----------
