@@ -343,8 +343,12 @@ def _not_experiment(path: str | Path, fh: h5py.File, schema: str) -> str:
             "through a channel map")
 
 
-def _experiment_header(fh: h5py.File, path: str | Path) -> tuple[float, h5py.Group, Design]:
-    """Check an experiment file's schema, version and fs; return fs, /design and its Design."""
+def _experiment_header(fh: h5py.File, path: str | Path):  # noqa: ANN202
+    """Check an experiment file's schema, version and fs.
+
+    Returns ``(fs, /design group, Design, metadata dict, /realizations group, sorted
+    realization keys)``; an empty ``/realizations`` is refused.
+    """
     schema = _attr(fh, "schema", str, required=False, default="")
     if schema != EXPERIMENT_SCHEMA:
         raise CubliError(_not_experiment(path, fh, schema))
@@ -356,7 +360,15 @@ def _experiment_header(fh: h5py.File, path: str | Path) -> tuple[float, h5py.Gro
     design = read_design_group(dg)
     if abs(fs - design.fs) > 1e-9 * fs:
         raise CubliError(f"{path}: file fs {fs} Hz differs from the design's {design.fs} Hz")
-    return fs, dg, design
+    try:
+        metadata = json.loads(_attr(fh, "metadata", str, required=False, default="{}"))
+    except json.JSONDecodeError:
+        metadata = {}
+    rg = safe_child(fh, "realizations", h5py.Group)
+    keys = sorted(rg.keys(), key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+    if not keys:
+        raise CubliError(f"{path}: /realizations is empty")
+    return fs, dg, design, metadata, rg, keys
 
 
 def read_experiment(
@@ -372,16 +384,7 @@ def read_experiment(
         are required).
     """
     with open_h5(path, "experiment") as fh:
-        fs, _, design = _experiment_header(fh, path)
-        meta_txt = _attr(fh, "metadata", str, required=False, default="{}")
-        try:
-            metadata = json.loads(meta_txt)
-        except json.JSONDecodeError:
-            metadata = {}
-        rg = safe_child(fh, "realizations", h5py.Group)
-        keys = sorted(rg.keys(), key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
-        if not keys:
-            raise CubliError(f"{path}: /realizations is empty")
+        fs, _, design, metadata, rg, keys = _experiment_header(fh, path)
         wanted = list(signals) if signals is not None else None
         reals: list[dict[str, np.ndarray]] = []
         units: dict[str, str] = {}
@@ -482,16 +485,8 @@ def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[Experi
         Signals each realization must have.
     """
     with open_h5(path, "experiment") as fh:
-        fs, dg, design = _experiment_header(fh, path)
+        fs, dg, design, metadata, rg, keys = _experiment_header(fh, path)
         design_r = read_array(dg, "r", ndim=2, required=False)
-        try:
-            metadata = json.loads(_attr(fh, "metadata", str, required=False, default="{}"))
-        except json.JSONDecodeError:
-            metadata = {}
-        rg = safe_child(fh, "realizations", h5py.Group)
-        keys = sorted(rg.keys(), key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
-        if not keys:
-            raise CubliError(f"{path}: /realizations is empty")
         reals = []
         for k in keys:
             if not k.isdigit():
