@@ -1001,6 +1001,9 @@ def collect_report(
                                   _root_attr(experiment_path, "tool_version")))
         if design is None:
             design = experiment.design
+    elif realization != 0:
+        raise CubliError(f"--realization {realization} needs --experiment: the time view of "
+                         "an FRF file alone is its first realization")
     if experiment is not None:
         _check_design(experiment.design, frf, str(experiment_path))
     if design is not None:

@@ -364,3 +364,14 @@ def test_report_output_naming_a_directory_is_refused(cli, tmp_path):
     r = cli("report", frf, "-o", f"{tmp_path}/rr/", "--format", "html")
     assert r.code == 2 and "names a directory" in r.stderr
     assert not (tmp_path / "rr").exists()
+
+
+def test_report_realization_needs_an_experiment(cli, tmp_path):
+    from cubli_sysid.demo import run_demo
+
+    res = run_demo(tmp_path / "d", fast=True, pdf=False)
+    r = cli("report", res.files["frf"], "-o", tmp_path / "r.html", "--realization", "2")
+    assert r.code == 2 and "--realization 2 needs --experiment" in r.stderr
+    r = cli("report", res.files["frf"], "-o", tmp_path / "r.html", "--realization", "2",
+            "--experiment", res.files["experiment_h5"])
+    assert r.code == 0, r.stderr
