@@ -375,3 +375,23 @@ def test_report_realization_needs_an_experiment(cli, tmp_path):
     r = cli("report", res.files["frf"], "-o", tmp_path / "r.html", "--realization", "2",
             "--experiment", res.files["experiment_h5"])
     assert r.code == 0, r.stderr
+
+
+def test_design_with_fewer_periods_than_the_log_is_warned(tmp_path):
+    import warnings
+
+    from cubli_sysid.errors import CubliWarning
+    from cubli_sysid.io.ingest import load_experiment
+    from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
+    from cubli_sysid.simulation import simulate_edge
+
+    small = dict(fs=50, f_min=0.5, f_max=5, df=0.5, realizations=2, seed=4)
+    played = design_multisine(periods=3, **small)
+    shorter = design_multisine(periods=2, **small)
+    np.testing.assert_array_equal(played.phases, shorter.phases)
+    log = write_ros2_mcap(tmp_path / "e.mcap", simulate_edge(played, seed=1))
+    with pytest.warns(CubliWarning, match="one more period .* is it the design of this"):
+        load_experiment([log], design=shorter)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CubliWarning)
+        load_experiment([log], design=played)  # the right design: no such warning

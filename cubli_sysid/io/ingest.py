@@ -490,6 +490,27 @@ def _incomplete(segments: Sequence[Segment], design: Design, reference: str, i: 
                 f"{design.periods} periods) were logged: too few periods")
 
 
+def _warn_extra_periods(x: np.ndarray, start: int, design: Design, i: int, reference: str,
+                        source: str, threshold: float) -> None:
+    """Warn when the log plays realization ``i`` for a whole period more than the design
+    says, just before or after the matched stretch: the design's periods (or transient
+    periods) then differ from the experiment's, and the start found is one of several."""
+    N = design.samples_per_period
+    per = design.r()[i]
+    for lo, where in ((start - N, "before"), (start + design.samples_per_realization, "after")):
+        if lo < 0 or lo + N > x.size:
+            continue
+        w = x[lo:lo + N]
+        den = float(np.sqrt(np.dot(w, w) * np.dot(per, per)))
+        if den > 0 and float(np.dot(w, per)) / den >= threshold:
+            warnings.warn(
+                f"signal {reference}: {source} plays design realization {i} for at least "
+                f"one more period {where} the {design.transient_periods} + {design.periods} "
+                "periods of the design: is it the design of this experiment? (its start is "
+                "then ambiguous by whole periods)", CubliWarning, stacklevel=3)
+            return
+
+
 def find_realizations(
     segments: Sequence[Segment],
     design: Design,
@@ -544,6 +565,8 @@ def find_realizations(
         seg = segments[si]
         t_start = seg.t0 + k / design.fs if np.isfinite(seg.t0) else None
         out.append(Match(i, si, k, m, g, t_start, seg.source))
+        _warn_extra_periods(seg.signals[reference], k, design, i, reference, seg.source,
+                            threshold)
         for sj, ncc in nccs.items():
             c = ncc.copy()
             if sj == si:
