@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from cubli_sysid.excitation import design_multisine
 from cubli_sysid.io.hdf5 import read_experiment, write_design
 from cubli_sysid.models import NOMINAL, write_params
@@ -38,3 +40,24 @@ def test_absurd_delay_is_refused_quickly(cli, tmp_path):
     for delay in ("100", "1e9"):
         r = cli("simulate", d, "-o", tmp_path / "e.h5", "--delay", delay)
         assert r.code == 2 and "at most 100 samples" in r.stderr, r.stderr
+
+
+def test_coulomb_equivalent_damping_is_the_bussgang_gain():
+    """Against closed forms: for Gaussian speeds of std s the gain of C sign(w) is
+    C sqrt(2/pi) / s; the smoothed C tanh(w/eps) gives E[C tanh(w/eps) w] / s^2, which
+    Stein's lemma turns into C/eps E[sech^2(w/eps)], integrated here by quadrature."""
+    import numpy as np
+    from scipy import integrate
+
+    from cubli_sysid.simulation import coulomb_equivalent_damping
+
+    rng = np.random.default_rng(0)
+    s, C = 1.3, 6e-4
+    w = rng.normal(0.0, s, 2_000_000)
+    sharp = coulomb_equivalent_damping(w, C, 1e-6)
+    assert sharp == pytest.approx(C * np.sqrt(2 / np.pi) / s, rel=3e-3)
+    eps = 0.5
+    pdf = lambda x: np.exp(-x * x / (2 * s * s)) / (s * np.sqrt(2 * np.pi))  # noqa: E731
+    stein = C / eps * integrate.quad(lambda x: pdf(x) / np.cosh(x / eps) ** 2, -20, 20)[0]
+    assert coulomb_equivalent_damping(w, C, eps) == pytest.approx(stein, rel=3e-3)
+    assert coulomb_equivalent_damping(w, 0.0, eps) == 0.0

@@ -343,7 +343,9 @@ def _not_experiment(path: str | Path, fh: h5py.File, schema: str) -> str:
             "through a channel map")
 
 
-def _experiment_header(fh: h5py.File, path: str | Path):  # noqa: ANN202
+def _experiment_header(
+    fh: h5py.File, path: str | Path
+) -> tuple[float, h5py.Group, Design, dict, h5py.Group, list[str]]:
     """Check an experiment file's schema, version and fs.
 
     Returns ``(fs, /design group, Design, metadata dict, /realizations group, sorted
