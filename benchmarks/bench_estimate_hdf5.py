@@ -43,13 +43,9 @@ def make_log(path: Path, R: int, seed: int = 0) -> dict:
     from scipy.signal import lfilter
 
     from cubli_sysid import __version__
-    from cubli_sysid.excitation import Design
-    from cubli_sysid.io.hdf5 import (
-        EXPERIMENT_SCHEMA,
-        SCHEMA_VERSION,
-        SIGNAL_UNITS,
-        write_design_group,
-    )
+    from cubli_sysid.excitation.multisine import Design
+    from cubli_sysid.experiment import SIGNAL_UNITS
+    from cubli_sysid.io.hdf5 import EXPERIMENT_SCHEMA, SCHEMA_VERSION, write_design_group
 
     rng = np.random.default_rng(seed)
     lines = np.arange(1, 101)

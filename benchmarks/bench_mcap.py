@@ -44,7 +44,7 @@ TOPICS = ("/cubli/imu", "/cubli/wheel", "/cubli/tilt", "/cubli/excitation")
 
 
 def make_design():
-    from cubli_sysid.excitation import Design
+    from cubli_sysid.excitation.multisine import Design
 
     rng = np.random.default_rng(7)
     lines = np.arange(1, 101)

@@ -31,14 +31,11 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from cubli_sysid.excitation import Design  # noqa: E402
-from cubli_sysid.models import NOMINAL, frf_sampled, rhs  # noqa: E402
-from cubli_sysid.simulation import (  # noqa: E402
-    SimSettings,
-    integrate_piecewise_constant,
-    simulate_edge,
-    write_sim_result,
-)
+from cubli_sysid.edge.model import frf_sampled, rhs
+from cubli_sysid.edge.params import NOMINAL
+from cubli_sysid.edge.simulation import SimSettings, integrate_piecewise_constant, simulate_edge
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.workflows.simulate import write_sim_result
 
 
 def flat_design(R: int, P: int, Pt: int, seed: int = 1) -> Design:
@@ -104,7 +101,7 @@ def integrator() -> dict:
 
 
 def picture(seeds: int) -> dict:
-    from cubli_sysid.frf import estimate_frf
+    from cubli_sysid.frf.estimator import estimate_frf
 
     design = flat_design(4, 7, 1)
     result = {}

@@ -51,11 +51,11 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from cubli_sysid import models  # noqa: E402
-from cubli_sysid.excitation import design_multisine  # noqa: E402
-from cubli_sysid.fit import fit_frf  # noqa: E402
-from cubli_sysid.frf import estimate_frf  # noqa: E402
-from cubli_sysid.simulation import SimSettings, simulate_edge  # noqa: E402
+from cubli_sysid import edge as models
+from cubli_sysid.edge.simulation import SimSettings, simulate_edge
+from cubli_sysid.excitation.design import design_multisine
+from cubli_sysid.fit.estimator import fit_frf
+from cubli_sysid.frf.estimator import estimate_frf
 
 NOM = models.NOMINAL
 #: The simulated plant: off nominal by -8 % to +40 %.

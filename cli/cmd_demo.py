@@ -23,7 +23,7 @@ def demo(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from cubli_sysid.demo import STEPS, run_demo
+    from cubli_sysid.workflows.demo import STEPS, run_demo
 
     with Progress(TextColumn("{task.description:<12}"), BarColumn(), TimeElapsedColumn(),
                   console=out, transient=True) as bar:

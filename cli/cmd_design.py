@@ -55,7 +55,7 @@ def design(
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
 ) -> None:
     """Design a random-phase multisine excitation and write it (with optional exports)."""
-    from cubli_sysid.io.export import make_design_files
+    from cubli_sysid.workflows.design import make_design_files
 
     result = make_design_files(
         output, export=export, force=force, fs=fs, f_min=f_min, f_max=f_max, df=df,

@@ -42,7 +42,7 @@ def estimate(
 ) -> None:
     """Estimate FRFs with noise and total (co)variances from logs (paper eqs 26-30)."""
     from cubli_sysid.errors import CubliError
-    from cubli_sysid.frf import estimate_logs
+    from cubli_sysid.workflows.estimate import estimate_logs
 
     outs = tuple(s.strip() for s in outputs.split(",") if s.strip())
     if not outs:
@@ -105,7 +105,7 @@ def inspect(
     as_json: bool = typer.Option(False, "--json", help="Print as JSON."),
 ) -> None:
     """List topics, message types, counts, rates, duration and field paths of a log."""
-    from cubli_sysid.io.ingest import format_inspection, inspect_log
+    from cubli_sysid.io.inspect import format_inspection, inspect_log
 
     info = inspect_log(log)
     if as_json:

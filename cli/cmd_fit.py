@@ -74,7 +74,7 @@ def fit(
     from rich import box
     from rich.table import Table
 
-    from cubli_sysid.fit import run_fit
+    from cubli_sysid.workflows.fit import run_fit
 
     result = run_fit(
         frf_file, output, params_path=params, params_out=params_out, force=force,

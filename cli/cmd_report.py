@@ -31,7 +31,7 @@ def report(
     force: bool = typer.Option(False, "--force", help="Replace an existing output."),
 ) -> None:
     """Write an HTML or PDF report: the FRF figures of paper Fig 8, the fit, reproducibility."""
-    from cubli_sysid.report import write_report
+    from cubli_sysid.workflows.report import write_report
 
     res = write_report(output, frf, fit, experiment, force=force, fmt=fmt, title=title,
                        realization=realization)

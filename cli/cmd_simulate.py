@@ -83,7 +83,7 @@ def simulate(
         return
     if design is None:
         raise CubliError("edge mode needs a design file: cubli-sysid simulate DESIGN -o OUT")
-    from cubli_sysid.simulation import simulate_files
+    from cubli_sysid.workflows.simulate import simulate_files
 
     result = simulate_files(
         design, output, params_path=params, controller_params_path=controller_params,
@@ -107,7 +107,8 @@ def simulate(
 def _corner(design, output, params, seed, duration, offset_deg, integrator, log_imu, mcap,
             force):
     """``--mode corner``: the 3D simulator of :mod:`cubli_sysid.simulation3d`."""
-    from cubli_sysid.simulation3d import CornerSettings, run_corner_simulation, summary
+    from cubli_sysid.corner.simulation import CornerSettings
+    from cubli_sysid.workflows.simulate import run_corner_simulation, summary
 
     try:
         b, g = (float(v) for v in offset_deg.split(","))

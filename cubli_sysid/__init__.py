@@ -18,6 +18,6 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a bare source tree
     __version__ = "0.0.0+unknown"
 
-from .errors import CubliError, CubliWarning
+from cubli_sysid.errors import CubliError, CubliWarning
 
 __all__ = ["CubliError", "CubliWarning", "__version__"]

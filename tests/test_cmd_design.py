@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from cubli_sysid.excitation import design_multisine
+from cubli_sysid.excitation.design import design_multisine
 from cubli_sysid.io.hdf5 import read_design
 
 FAST = ("--realizations", "2", "--periods", "2")
@@ -295,7 +295,7 @@ def test_export_name_clash_with_output(cli, tmp_path):
     assert list(tmp_path.iterdir()) == []
     # the library still refuses an export that would land on the design file
     from cubli_sysid.errors import CubliError
-    from cubli_sysid.excitation import design_multisine
+    from cubli_sysid.excitation.design import design_multisine
     from cubli_sysid.io.export import write_design_files
 
     d = design_multisine(fs=50, df=1, f_min=1, f_max=5, realizations=2, periods=2)

@@ -10,8 +10,10 @@ import pytest
 from test_frf import make_design, simulate_closed_loop
 from test_ingest import LAYOUT, build_log, write_ros2
 
-from cubli_sysid.frf import estimate_frf
-from cubli_sysid.io.hdf5 import Experiment, read_frf, write_design, write_experiment
+from cubli_sysid.experiment import Experiment
+from cubli_sysid.frf.estimator import estimate_frf
+from cubli_sysid.io.frf_file import read_frf
+from cubli_sysid.io.hdf5 import write_design, write_experiment
 from cubli_sysid.io.json_mcap import write_signals_json_mcap
 
 
@@ -107,7 +109,7 @@ def test_inspect(cli, files):
 
 def test_simulator_mcap_default_map(cli, tmp_path):
     """The simulator's own ROS 2 writer, read with the shipped default channel map."""
-    sim = pytest.importorskip("cubli_sysid.simulation")
+    sim = pytest.importorskip("cubli_sysid.edge.simulation")
     mros = pytest.importorskip("cubli_sysid.io.mcap_ros2")
     d = make_design(R=2, P=3, Pt=1, N=50, lines=np.arange(1, 11), amp=0.1, seed=41)
     settings = sim.SimSettings(idle_before=0.3, idle_after=0.2)

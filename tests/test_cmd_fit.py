@@ -7,9 +7,10 @@ import json
 import pytest
 from test_fit import TRUE, simulated_frf
 
-from cubli_sysid import models
-from cubli_sysid.fit import read_fit_json
-from cubli_sysid.io.hdf5 import write_frf
+from cubli_sysid import edge as models
+from cubli_sysid.io.fit_json import read_fit_json
+from cubli_sysid.io.frf_file import write_frf
+from cubli_sysid.io.params import read_params
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +28,7 @@ def test_fit_writes_json_params_and_table(cli, frf_file, tmp_path):
     assert doc["converged"] and doc["verdict"] == "consistent"
     assert doc["frf_file"] == "frf.h5" and len(doc["frf_sha256"]) == 64
     assert doc["settings"]["free"] == ["C_w", "Theta", "Theta_w", "l_h"]
-    fitted = models.read_params(toml)
+    fitted = read_params(toml)
     for name in ("C_w", "Theta", "Theta_w", "l_h"):
         assert getattr(fitted, name) == doc["parameters"][name]["value"]
         e = doc["parameters"][name]
@@ -113,7 +114,7 @@ def test_contradictory_fix_and_delay_options_are_refused(cli, tmp_path):
 
 def test_delay_and_fixed_tau_contradict():
     from cubli_sysid.errors import CubliError
-    from cubli_sysid.fit import resolve_free
+    from cubli_sysid.fit.estimator import resolve_free
 
     with pytest.raises(CubliError, match="--delay fits tau, but --fix also holds it"):
         resolve_free(None, {"tau": 0.01}, True)

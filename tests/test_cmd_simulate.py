@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cubli_sysid.excitation import Design
+from cubli_sysid.edge.params import NOMINAL
+from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.io.hdf5 import read_experiment, write_design
-from cubli_sysid.models import NOMINAL, write_params
+from cubli_sysid.io.params import write_params
 
 
 @pytest.fixture

@@ -8,9 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from cubli_sysid.excitation import design_multisine
-from cubli_sysid.frf import estimate_frf, frf_summary
-from cubli_sysid.models import NOMINAL, discretize, lqr_edge
+from cubli_sysid.edge.control import lqr_edge
+from cubli_sysid.edge.model import discretize
+from cubli_sysid.edge.params import NOMINAL
+from cubli_sysid.excitation.design import design_multisine
+from cubli_sysid.frf.estimator import estimate_frf, frf_summary
 
 SIGNALS = ("u", "theta_h", "omega_h", "omega_w")
 
@@ -137,7 +139,7 @@ def test_square_raises_even_lines(design):
 
 
 def test_simulator_without_friction_near_zero_db(design):
-    from cubli_sysid.simulation import SimSettings, simulate_edge
+    from cubli_sysid.edge.simulation import SimSettings, simulate_edge
 
     sim = simulate_edge(design, settings=SimSettings(coulomb=0.0), seed=2)
     det = estimate_frf(design, sim.experiment.realizations).detection
@@ -146,7 +148,7 @@ def test_simulator_without_friction_near_zero_db(design):
 
 
 def test_frf_file_round_trip(design, tmp_path):
-    from cubli_sysid.io.hdf5 import read_frf, write_frf
+    from cubli_sysid.io.frf_file import read_frf, write_frf
 
     frf = estimate_frf(design, closed_loop(design, cubic=1.0, seed=2))
     p = write_frf(tmp_path / "frf.h5", frf, design=design)
@@ -171,7 +173,8 @@ def test_frf_file_round_trip(design, tmp_path):
 def test_report_has_detection_figure(design, tmp_path):
     from dataclasses import replace
 
-    from cubli_sysid.report import build_report, render_html
+    from cubli_sysid.report.build import build_report
+    from cubli_sysid.report.render import render_html
 
     frf = estimate_frf(design, closed_loop(design, cubic=1.0, seed=3))
     content = build_report(frf, design=design)
@@ -188,7 +191,9 @@ def test_report_has_detection_figure(design, tmp_path):
 
 
 def test_estimate_cli_prints_detection(design, tmp_path, cli):
-    from cubli_sysid.io.hdf5 import SIGNAL_UNITS, Experiment, read_frf, write_experiment
+    from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
+    from cubli_sysid.io.frf_file import read_frf
+    from cubli_sysid.io.hdf5 import write_experiment
 
     exp = Experiment(design=design, realizations=closed_loop(design, cubic=1.0, seed=4),
                      fs=design.fs, units=dict(SIGNAL_UNITS), metadata={})

@@ -8,18 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cubli_sysid.errors import CubliError, CubliWarning
-from cubli_sysid.excitation import (
-    _lp_objective,
-    band_bins,
-    crest_factor,
-    design_multisine,
-    interpolate_amplitudes,
-    minimize_crest_factor,
-    read_amplitude_csv,
-    schroeder_phases,
-    select_lines,
-    summarize_design,
-)
+from cubli_sysid.excitation.design import design_multisine, interpolate_amplitudes, summarize_design
+from cubli_sysid.excitation.lines import band_bins, select_lines
+from cubli_sysid.excitation.multisine import crest_factor
+from cubli_sysid.excitation.phases import _lp_objective, minimize_crest_factor, schroeder_phases
+from cubli_sysid.io.amplitudes import read_amplitude_csv, read_amplitude_spectrum
 
 
 def plain_multisine(lines, amplitudes, phases, N):
@@ -206,7 +199,7 @@ def test_minimize_never_worse_and_non_flat_spectrum():
     amps = np.linspace(1.0, 0.2, lines.size)
     start = np.random.default_rng(9).uniform(0, 2 * np.pi, (3, lines.size))
     phi = minimize_crest_factor(lines, amps, start, 256)
-    from cubli_sysid.excitation import multisine
+    from cubli_sysid.excitation.multisine import multisine
 
     cf0 = crest_factor(multisine(lines, amps, start, 256))
     cf1 = crest_factor(multisine(lines, amps, phi, 256))
@@ -251,7 +244,7 @@ def test_amplitude_csv_linear_interpolation(tmp_path):
     p.write_text("# more power at high frequency\nf,amplitude\n0.1, 1.0\n5.0, 2.0\n")
     f, a = read_amplitude_csv(p)
     np.testing.assert_array_equal(f, [0.1, 5.0])
-    d = design_multisine(amplitude_spectrum=p, rms=0.2)
+    d = design_multisine(amplitude_spectrum=read_amplitude_spectrum(p), rms=0.2)
     fk = np.arange(1, 51) * 0.1
     shape = 1.0 + (fk - 0.1) / 4.9
     np.testing.assert_allclose(d.amplitudes / d.amplitudes[0], shape, rtol=1e-12)
@@ -260,13 +253,20 @@ def test_amplitude_csv_linear_interpolation(tmp_path):
     assert len(d.extra["amplitude_sha256"]) == 64
 
 
+def test_default_max_current_is_the_nominal_limit():
+    from cubli_sysid.edge import NOMINAL
+    from cubli_sysid.excitation.design import DEFAULT_MAX_CURRENT
+
+    assert DEFAULT_MAX_CURRENT == NOMINAL.i_max
+
+
 def test_amplitude_arrays_and_example_file():
     from cubli_sysid.io.files import data_path
 
     d = design_multisine(amplitude_spectrum=(np.array([0.0, 10.0]), np.array([3.0, 3.0])))
     np.testing.assert_allclose(d.amplitudes, np.sqrt(2 * 0.15**2 / 50), rtol=1e-13)
     ex = data_path("examples", "amplitudes-pole.csv")
-    d = design_multisine(amplitude_spectrum=ex)
+    d = design_multisine(amplitude_spectrum=read_amplitude_spectrum(ex))
     i_pole = int(np.argmin(np.abs(d.f - 1.6)))
     assert d.amplitudes[i_pole] > 1.5 * d.amplitudes[-1]
 
@@ -288,13 +288,13 @@ def test_amplitude_csv_errors(tmp_path, text, match):
     p = tmp_path / "bad.csv"
     p.write_text(text)
     with pytest.raises(CubliError, match=match) as ei:
-        design_multisine(amplitude_spectrum=p)
+        design_multisine(amplitude_spectrum=read_amplitude_spectrum(p))
     assert "bad.csv" in str(ei.value) and "\n" not in str(ei.value)
 
 
 def test_amplitude_csv_missing(tmp_path):
     with pytest.raises(CubliError, match="--amplitudes file not found"):
-        design_multisine(amplitude_spectrum=tmp_path / "nope.csv")
+        read_amplitude_spectrum(tmp_path / "nope.csv")
 
 
 def test_interpolate_refuses_extrapolation():

@@ -14,20 +14,14 @@ import math
 import numpy as np
 import pytest
 
-from cubli_sysid import models
+from cubli_sysid import edge as models
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import Design
-from cubli_sysid.fit import (
-    DEFAULT_FREE,
-    _Problem,
-    bootstrap_total_weighting,
-    fit_frf,
-    make_weighting,
-    params_from_fit,
-    read_fit_json,
-    write_fit_json,
-)
-from cubli_sysid.frf import FRFData, estimate_frf
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.fit.estimator import DEFAULT_FREE, _Problem, fit_frf, params_from_fit
+from cubli_sysid.fit.weighting import bootstrap_total_weighting, make_weighting
+from cubli_sysid.frf.data import FRFData
+from cubli_sysid.frf.estimator import estimate_frf
+from cubli_sysid.io.fit_json import read_fit_json, write_fit_json
 
 #: Off-nominal "true" plant (the controller is designed for the nominal one).
 TRUE = models.NOMINAL.replace(C_w=0.07e-3, Theta=5.8e-3, Theta_w=0.52e-3, l_h=0.08)
@@ -386,7 +380,7 @@ def test_realization_level_covariance_is_parameter_scatter():
 
 
 def test_nonlinear_ratio_detects_distortions(frf):
-    from cubli_sysid.fit import nonlinear_ratio
+    from cubli_sysid.fit.validation import nonlinear_ratio
 
     ratio, limit = nonlinear_ratio(frf, [0, 1, 2])  # linear plant: no distortions
     assert 0.7 < ratio < limit < 1.6

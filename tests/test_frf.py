@@ -14,15 +14,12 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from cubli_sysid.edge.control import lqr_edge
+from cubli_sysid.edge.model import discretize, frf_sampled
+from cubli_sysid.edge.params import NOMINAL
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import Design
-from cubli_sysid.frf import (
-    estimate_frf,
-    frf_from_spectra,
-    frf_summary,
-    period_spectra,
-)
-from cubli_sysid.models import NOMINAL, discretize, frf_sampled, lqr_edge
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.frf.estimator import estimate_frf, frf_from_spectra, frf_summary, period_spectra
 
 OUTS = ("theta_h", "omega_h", "omega_w")
 

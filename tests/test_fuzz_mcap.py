@@ -29,13 +29,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from cubli_sysid.edge.simulation import SimSettings, simulate_edge
 from cubli_sysid.errors import CubliError, CubliWarning
-from cubli_sysid.excitation import design_multisine
+from cubli_sysid.excitation.design import design_multisine
 from cubli_sysid.io.hdf5 import write_experiment
-from cubli_sysid.io.ingest import inspect_log, load_experiment
+from cubli_sysid.io.ingest import load_experiment
+from cubli_sysid.io.inspect import inspect_log
 from cubli_sysid.io.json_mcap import write_signals_json_mcap
 from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
-from cubli_sysid.simulation import SimSettings, simulate_edge
 
 #: Seconds one case may take (the valid files take ~10 ms).
 CASE_SECONDS = 5.0

@@ -23,11 +23,12 @@ import numpy as np
 import pytest
 from test_fuzz_mcap import record_spans
 
-from cubli_sysid.excitation import design_multisine
-from cubli_sysid.io.hdf5 import read_frf, write_design, write_experiment
+from cubli_sysid.edge.simulation import simulate_edge
+from cubli_sysid.excitation.design import design_multisine
+from cubli_sysid.io.frf_file import read_frf
+from cubli_sysid.io.hdf5 import write_design, write_experiment
 from cubli_sysid.io.json_mcap import write_signals_json_mcap
 from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
-from cubli_sysid.simulation import simulate_edge
 
 T_NS = 20_000_000  # 50 Hz
 LAYOUT = {  # the simulator's ROS 2 layout (= data/channel-maps/simulator.toml)
@@ -144,7 +145,7 @@ def base(tmp_path_factory):
     write_experiment(d / "exp.h5", res.experiment)
     write_ros2_mcap(d / "log.mcap", res)
     json_log(d / "log.json.mcap", series(res.experiment))
-    from cubli_sysid.frf import estimate_logs
+    from cubli_sysid.workflows.estimate import estimate_logs
 
     estimate_logs([d / "exp.h5"], output=d / "frf.h5")
     return {"dir": d, "design": design, "sim": res, "exp": res.experiment}
@@ -611,6 +612,7 @@ def test_output_directory_not_writable(cli, work, monkeypatch):
 
 
 def test_interrupted_commands_leave_no_partial_file(cli, work, monkeypatch):
+    import cubli_sysid.io.frf_file as frf_file
     import cubli_sysid.io.hdf5 as hdf5
 
     real = hdf5.write_design_group
@@ -619,7 +621,8 @@ def test_interrupted_commands_leave_no_partial_file(cli, work, monkeypatch):
         real(*a, **k)  # part of the file is written, then Ctrl-C
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(hdf5, "write_design_group", interrupted)
+    monkeypatch.setattr(frf_file, "write_design_group", interrupted)  # estimate's FRF file
+    monkeypatch.setattr(hdf5, "write_design_group", interrupted)  # simulate's experiment
     with untouched(work):
         res = estimate(cli, work, "log.mcap")
         assert res.code == 130 and "interrupted" in res.stderr and "Traceback" not in res.stderr
@@ -683,7 +686,7 @@ def test_bad_signal_arguments(cli, work):
 
 
 def test_interrupted_report_leaves_no_partial_file(cli, work, monkeypatch):
-    import cubli_sysid.report as report
+    import cubli_sysid.workflows.report as report
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt

@@ -12,18 +12,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import Design
-from cubli_sysid.frf import FRFData
-from cubli_sysid.io.hdf5 import (
-    SIGNAL_UNITS,
-    Experiment,
-    read_design,
-    read_experiment,
-    read_frf,
-    write_design,
-    write_experiment,
-    write_frf,
-)
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
+from cubli_sysid.frf.data import FRFData
+from cubli_sysid.io.frf_file import read_frf, write_frf
+from cubli_sysid.io.hdf5 import read_design, read_experiment, write_design, write_experiment
 
 
 def _design(R: int = 2, N: int = 40, seed: int = 1) -> Design:

@@ -15,7 +15,8 @@ import pytest
 from test_frf import make_design, simulate_closed_loop
 
 from cubli_sysid.errors import CubliError, CubliWarning
-from cubli_sysid.frf import estimate_frf, estimate_logs
+from cubli_sysid.experiment import Experiment
+from cubli_sysid.frf.estimator import estimate_frf
 from cubli_sysid.io.channels import (
     channel_map_from_mapping,
     default_channel_map,
@@ -23,10 +24,14 @@ from cubli_sysid.io.channels import (
     parse_field_path,
     read_channel_map,
 )
-from cubli_sysid.io.hdf5 import Experiment, read_frf, write_design, write_experiment
-from cubli_sysid.io.ingest import inspect_log, load_experiment, place_on_grid
+from cubli_sysid.io.frf_file import read_frf
+from cubli_sysid.io.grid import place_on_grid
+from cubli_sysid.io.hdf5 import write_design, write_experiment
+from cubli_sysid.io.ingest import load_experiment
+from cubli_sysid.io.inspect import inspect_log
 from cubli_sysid.io.json_mcap import write_signals_json_mcap
-from cubli_sysid.io.mcap_read import RawSignal
+from cubli_sysid.io.mcap_common import RawSignal
+from cubli_sysid.workflows.estimate import estimate_logs
 
 T_NS = 20_000_000  # 50 Hz
 LAYOUT = {  # the simulator's ROS 2 layout, as (topic, field)

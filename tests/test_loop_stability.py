@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cubli_sysid import models
+from cubli_sysid import edge as models
+from cubli_sysid.edge.simulation import SimSettings, simulate_edge
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import design_multisine
-from cubli_sysid.simulation import SimSettings, simulate_edge
+from cubli_sysid.excitation.design import design_multisine
 
 
 def _growth_rate(params, K, fs, n=4000):

@@ -31,8 +31,9 @@ def assert_same(a, b):
 
 @pytest.fixture(scope="module")
 def sim_mcap(tmp_path_factory):
-    from cubli_sysid.excitation import Design
-    from cubli_sysid.simulation import simulate_edge, write_sim_result
+    from cubli_sysid.edge.simulation import simulate_edge
+    from cubli_sysid.excitation.multisine import Design
+    from cubli_sysid.workflows.simulate import write_sim_result
 
     lines = np.arange(1, 11)
     rng = np.random.default_rng(3)

@@ -7,10 +7,11 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from cubli_sysid import model3d as m3
-from cubli_sysid import models
+from cubli_sysid import corner as m3
+from cubli_sysid import edge as models
 from cubli_sysid.errors import CubliError
 from cubli_sysid.io.files import data_path
+from cubli_sysid.io.params import load_nominal3d, nominal3d_path, read_params3d
 
 
 def generic_params(seed: int = 0, damping: bool = True) -> m3.CornerParams:
@@ -95,25 +96,25 @@ def test_total_inertia_by_plain_parallel_axis_sum():
 
 
 def test_nominal_file_matches_defaults_and_bad_values_are_refused(tmp_path):
-    p = m3.load_nominal3d()
-    assert m3.nominal3d_path() == data_path("params", "cubli-3d-nominal.toml")
+    p = load_nominal3d()
+    assert nominal3d_path() == data_path("params", "cubli-3d-nominal.toml")
     np.testing.assert_allclose(p.Theta, m3.NOMINAL3D.Theta)
     np.testing.assert_allclose(p.c, m3.NOMINAL3D.c)
     bad = tmp_path / "bad.toml"
     bad.write_text('[parameters]\nTheta_h = [[1e-3, 1e-4, 0], [0, 1e-3, 0], [0, 0, 1e-3]]\n')
     with pytest.raises(CubliError, match="symmetric"):
-        m3.read_params3d(bad)
+        read_params3d(bad)
     bad.write_text("[parameters]\nm_w = [0.2, -0.1, 0.2]\n")
     with pytest.raises(CubliError, match="m_w"):
-        m3.read_params3d(bad)
+        read_params3d(bad)
     bad.write_text("[parameters]\nr_h = [0.1, 0.1]\n")
     with pytest.raises(CubliError, match="shape"):
-        m3.read_params3d(bad)
+        read_params3d(bad)
     bad.write_text("[parameters]\nfoo = 1\n")
     with pytest.raises(CubliError, match="unknown"):
-        m3.read_params3d(bad)
+        read_params3d(bad)
     with pytest.raises(CubliError, match="not found"):
-        m3.read_params3d(tmp_path / "missing.toml")
+        read_params3d(tmp_path / "missing.toml")
     # the total inertia about O may be given instead of the housing's own
     q = generic_params(2)
     good = tmp_path / "total.toml"
@@ -121,7 +122,7 @@ def test_nominal_file_matches_defaults_and_bad_values_are_refused(tmp_path):
                     + "\nr_h = " + str(q.r_h.tolist()) + "\nr_w = " + str(q.r_w.tolist())
                     + "\nm_w = " + str(q.m_w.tolist()) + "\nTheta_w = " + str(q.Theta_w.tolist())
                     + "\nTheta_w_t = " + str(q.Theta_w_t.tolist()) + "\n")
-    back = m3.read_params3d(good)
+    back = read_params3d(good)
     np.testing.assert_allclose(back.Theta, q.Theta, rtol=1e-13)
     np.testing.assert_allclose(back.Theta_h, q.Theta_h, rtol=1e-10, atol=1e-16)
 

@@ -17,9 +17,9 @@ import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
-from cubli_sysid import models
+from cubli_sysid import edge as models
+from cubli_sysid.edge.params import NOMINAL, EdgeParams
 from cubli_sysid.errors import CubliError
-from cubli_sysid.models import NOMINAL, EdgeParams
 
 FS = 50.0
 T = 1.0 / FS

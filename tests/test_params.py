@@ -10,9 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cubli_sysid import models
+from cubli_sysid import edge as models
+from cubli_sysid.edge.params import NOMINAL, EdgeParams
 from cubli_sysid.errors import CubliError
-from cubli_sysid.models import NOMINAL, EdgeParams
+from cubli_sysid.io.params import load_nominal, nominal_params_path, read_params, write_params
 
 #: The brief's table (section 2), typed in again here on purpose. Theta is the sum the
 #: brief gives for it, 3.34e-3 + m_w l_w^2 + Theta_w = 5.38e-3 (its table prints 6.38e-3,
@@ -35,7 +36,7 @@ BRIEF_TABLE = {
 
 
 def test_shipped_nominal_equals_brief_table():
-    p = models.load_nominal()
+    p = load_nominal()
     for name, value in BRIEF_TABLE.items():
         assert getattr(p, name) == value, name
     assert p.g0 == 9.81
@@ -46,7 +47,7 @@ def test_shipped_nominal_equals_brief_table():
 
 
 def test_shipped_nominal_file_documents_sources():
-    path = models.nominal_params_path()
+    path = nominal_params_path()
     assert path.is_file()
     doc = tomllib.loads(path.read_text(encoding="utf-8"))
     assert doc["schema"] == "cubli-sysid/edge-params"
@@ -98,23 +99,23 @@ def test_format_and_parse_round_trip_exactly(p, description, source, key):
 def test_write_read_round_trip_and_force(tmp_path):
     p = NOMINAL.replace(K_m=0.0312345678901234, C_c=1.5e-3, tau=0.0123, Theta=7.1e-3)
     path = tmp_path / "p.toml"
-    out = models.write_params(path, p, description='fitted "edge" A\\B',
+    out = write_params(path, p, description='fitted "edge" A\\B',
                               sources={"K_m": "fit of run 3"})
     assert out == path
-    assert models.read_params(path) == p
+    assert read_params(path) == p
     before = path.read_bytes()
     with pytest.raises(CubliError, match="exists"):
-        models.write_params(path, NOMINAL)
+        write_params(path, NOMINAL)
     assert path.read_bytes() == before  # untouched
-    models.write_params(path, NOMINAL, force=True)
-    assert models.read_params(path) == NOMINAL
+    write_params(path, NOMINAL, force=True)
+    assert read_params(path) == NOMINAL
     assert sorted(x.name for x in tmp_path.iterdir()) == ["p.toml"]  # no temp files left
 
 
 def test_partial_file_takes_nominal_for_missing_values(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text("[parameters]\nK_m = 0.03\ntau = 0\n", encoding="utf-8")
-    assert models.read_params(path) == NOMINAL.replace(K_m=0.03)
+    assert read_params(path) == NOMINAL.replace(K_m=0.03)
 
 
 # --------------------------------------------------------------------------- bad files
@@ -146,7 +147,7 @@ def test_bad_parameter_files_rejected_with_clear_message(tmp_path, content, word
     path = tmp_path / "bad-params.toml"
     path.write_text(content, encoding="utf-8")
     with pytest.raises(CubliError) as info:
-        models.read_params(path)
+        read_params(path)
     msg = str(info.value)
     assert "bad-params.toml" in msg
     assert "\n" not in msg.strip() or "not a valid TOML" in msg
@@ -156,8 +157,8 @@ def test_bad_parameter_files_rejected_with_clear_message(tmp_path, content, word
 
 def test_missing_and_undecodable_parameter_files(tmp_path):
     with pytest.raises(CubliError, match="not found"):
-        models.read_params(tmp_path / "nope.toml")
+        read_params(tmp_path / "nope.toml")
     bad = tmp_path / "latin1.toml"
     bad.write_bytes(b"[parameters]\n# \xe9\xff\nK_m = 0.03\n")
     with pytest.raises(CubliError, match="latin1.toml"):
-        models.read_params(bad)
+        read_params(bad)

@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import Design
-from cubli_sysid.frf import estimate_frf, estimate_logs
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.experiment import Experiment
+from cubli_sysid.frf.estimator import estimate_frf
 from cubli_sysid.io import hdf5 as h5mod
 from cubli_sysid.io import ingest
-from cubli_sysid.io.hdf5 import Experiment, write_experiment
+from cubli_sysid.io.frf_file import read_frf
+from cubli_sysid.io.hdf5 import write_experiment
+from cubli_sysid.workflows.estimate import estimate_logs
 
 
 def make_experiment(R=3, P=4, Pt=1, N=64, seed=0, extra=0, transient=False):
@@ -68,7 +71,7 @@ def test_streaming_equals_in_memory(tmp_path, monkeypatch):
     for t, t0 in zip(q["transient"], q0["transient"], strict=True):
         assert t == pytest.approx(t0, rel=1e-9)
     assert q["warnings"] == q0["warnings"] == []
-    back = h5mod.read_frf(tmp_path / "f.h5")
+    back = read_frf(tmp_path / "f.h5")
     compare(back, ref)
 
 

@@ -10,7 +10,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from cubli_sysid import plots
-from cubli_sysid.frf import FRFData
+from cubli_sysid.frf.data import FRFData
 
 
 def _data(seed: int = 0, F: int = 30):

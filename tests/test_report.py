@@ -15,10 +15,13 @@ import pytest
 import scipy.signal
 
 from cubli_sysid import report
-from cubli_sysid.excitation import Design
-from cubli_sysid.frf import FRFData
-from cubli_sysid.io.hdf5 import Experiment, write_experiment, write_frf
-from cubli_sysid.models import NOMINAL, PARAM_INFO
+from cubli_sysid.edge.params import NOMINAL, PARAM_INFO
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.experiment import Experiment
+from cubli_sysid.frf.data import FRFData
+from cubli_sysid.io.frf_file import write_frf
+from cubli_sysid.io.hdf5 import write_experiment
+from cubli_sysid.workflows.report import write_report
 
 FS, N, R, P = 50.0, 500, 4, 7
 LINES = np.arange(1, 51)
@@ -116,7 +119,7 @@ def files(tmp_path_factory):
 def full_html(files):
     out = files / "full.html"
     with pytest.warns(UserWarning):
-        report.write_report(out, files / "frf.h5", files / "fit.json", files / "exp.h5")
+        write_report(out, files / "frf.h5", files / "fit.json", files / "exp.h5")
     return out.read_text(encoding="utf-8")
 
 
@@ -302,7 +305,7 @@ def test_frf_only_content(files):
 
 def test_html_frf_only(files, tmp_path):
     out = tmp_path / "frf-only.html"
-    res = report.write_report(out, files / "tiny.h5")
+    res = write_report(out, files / "tiny.h5")
     doc = out.read_text(encoding="utf-8")
     parsed = parse(doc)
     assert_offline(doc, parsed)
@@ -375,7 +378,7 @@ def pdf_pages(data: bytes) -> int:
 def test_pdf_full_and_frf_only_pages(files, tmp_path):
     full = tmp_path / "full.pdf"
     with pytest.warns(UserWarning):
-        res = report.write_report(full, files / "frf.h5", files / "fit.json", files / "exp.h5")
+        res = write_report(full, files / "frf.h5", files / "fit.json", files / "exp.h5")
     data = full.read_bytes()
     assert data.startswith(b"%PDF")
     # summary text, 3 x Fig. 8, time domain, fit tables, correlation, reproducibility
@@ -389,13 +392,13 @@ def test_pdf_full_and_frf_only_pages(files, tmp_path):
     assert [k for k, _ in report.pdf_layout(c)] == ["text", "plot", "plot", "plot", "text"]
     # one output, no fit: summary text, Fig. 8, reproducibility
     only = tmp_path / "only.pdf"
-    report.write_report(only, files / "tiny.h5")
+    write_report(only, files / "tiny.h5")
     d2 = only.read_bytes()
     assert d2.startswith(b"%PDF") and pdf_pages(d2) == 3
     assert b"CreationDate" not in d2
     # same inputs, same bytes
     again = tmp_path / "again.pdf"
-    report.write_report(again, files / "tiny.h5")
+    write_report(again, files / "tiny.h5")
     assert again.read_bytes() == d2
 
 
@@ -494,10 +497,12 @@ def test_failed_render_leaves_no_file(files, tmp_path, monkeypatch):
     def boom(content, dpi=100):
         raise RuntimeError("render failed")
 
-    monkeypatch.setattr(report, "render_html", boom)
+    import cubli_sysid.workflows.report as report_workflow
+
+    monkeypatch.setattr(report_workflow, "render_html", boom)
     out = tmp_path / "r.html"
     with pytest.raises(RuntimeError):
-        report.write_report(out, files / "frf.h5")
+        write_report(out, files / "frf.h5")
     assert list(tmp_path.iterdir()) == []
 
 

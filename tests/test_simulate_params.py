@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from cubli_sysid.excitation import design_multisine
+from cubli_sysid.edge.params import NOMINAL
+from cubli_sysid.edge.simulation import DEFAULT_COULOMB
+from cubli_sysid.excitation.design import design_multisine
 from cubli_sysid.io.hdf5 import read_experiment, write_design
-from cubli_sysid.models import NOMINAL, write_params
-from cubli_sysid.simulation import DEFAULT_COULOMB
+from cubli_sysid.io.params import write_params
 
 
 def test_params_file_friction_is_used_as_written(cli, tmp_path):
@@ -49,7 +50,7 @@ def test_coulomb_equivalent_damping_is_the_bussgang_gain():
     import numpy as np
     from scipy import integrate
 
-    from cubli_sysid.simulation import coulomb_equivalent_damping
+    from cubli_sysid.edge.simulation import coulomb_equivalent_damping
 
     rng = np.random.default_rng(0)
     s, C = 1.3, 6e-4

@@ -16,18 +16,20 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import Design
-from cubli_sysid.models import NOMINAL, frf_sampled, lqr_edge, rhs
-from cubli_sysid.simulation import (
+from cubli_sysid.edge.control import lqr_edge
+from cubli_sysid.edge.model import frf_sampled, rhs
+from cubli_sysid.edge.params import NOMINAL
+from cubli_sysid.edge.simulation import (
     _RK4,
     DEFAULT_COULOMB,
     SimSettings,
     _Plant,
     integrate_piecewise_constant,
     simulate_edge,
-    write_sim_result,
 )
+from cubli_sysid.errors import CubliError
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.workflows.simulate import write_sim_result
 
 OUTS = ("theta_h", "omega_h", "omega_w")
 FS = 50.0
@@ -428,7 +430,7 @@ def test_hdf5_records_settings_and_true_parameters(tmp_path):
 
 def test_mcap_and_hdf5_give_the_same_frf(tmp_path):
     """Through the project's readers and estimator: the two logs are the same experiment."""
-    from cubli_sysid.frf import estimate_frf
+    from cubli_sysid.frf.estimator import estimate_frf
     from cubli_sysid.io.hdf5 import write_design
     from cubli_sysid.io.ingest import load_experiment
 

@@ -7,11 +7,19 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from cubli_sysid import model3d as m3
-from cubli_sysid import simulation3d as s3
-from cubli_sysid import tilt
+from cubli_sysid import corner as m3
+from cubli_sysid import corner as s3
+from cubli_sysid.corner import tilt
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import Design
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.io.corner_log import (
+    CORNER_SCHEMA,
+    RECEIVE_DELAY_NS,
+    read_corner_hdf5,
+    write_corner_hdf5,
+    write_corner_mcap,
+)
+from cubli_sysid.workflows.simulate import run_corner_simulation, summary
 
 
 def small_design(R: int = 1, seed: int = 0, N: int = 100, P: int = 2, Pt: int = 1) -> Design:
@@ -103,10 +111,10 @@ def test_same_seed_same_bytes_different_seed_different(tmp_path):
     for name in a.realizations[0]:
         np.testing.assert_array_equal(a.realizations[0][name], b.realizations[0][name])
     assert not np.array_equal(a.realizations[0]["u1"], c.realizations[0]["u1"])
-    s3.write_corner_hdf5(tmp_path / "a.h5", a)
-    s3.write_corner_hdf5(tmp_path / "b.h5", b)
-    s3.write_corner_mcap(tmp_path / "a.mcap", a)
-    s3.write_corner_mcap(tmp_path / "b.mcap", b)
+    write_corner_hdf5(tmp_path / "a.h5", a)
+    write_corner_hdf5(tmp_path / "b.h5", b)
+    write_corner_mcap(tmp_path / "a.mcap", a)
+    write_corner_mcap(tmp_path / "b.mcap", b)
     assert (tmp_path / "a.h5").read_bytes() == (tmp_path / "b.h5").read_bytes()
     assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
 
@@ -139,11 +147,11 @@ def test_simulate_with_design_and_hdf5_round_trip(tmp_path):
     assert res.info[0]["start_sample"] == 25
     assert res.realizations[1]["t"][0] == pytest.approx(0.5 + 3 * 100 / 50)
     path = tmp_path / "corner.h5"
-    s3.write_corner_hdf5(path, res)
+    write_corner_hdf5(path, res)
     with pytest.raises(CubliError, match="exists"):
-        s3.write_corner_hdf5(path, res)
-    s3.write_corner_hdf5(path, res, force=True)
-    back = s3.read_corner_hdf5(path)
+        write_corner_hdf5(path, res)
+    write_corner_hdf5(path, res, force=True)
+    back = read_corner_hdf5(path)
     assert back.fs == res.fs and len(back.realizations) == 3
     for j in range(3):
         for name, v in res.realizations[j].items():
@@ -153,14 +161,14 @@ def test_simulate_with_design_and_hdf5_round_trip(tmp_path):
     np.testing.assert_array_equal(back.design.r(), cd.r())
     assert back.metadata["seed"] == 1
     with h5py.File(path, "r") as fh:
-        assert fh.attrs["schema"] == s3.CORNER_SCHEMA
+        assert fh.attrs["schema"] == CORNER_SCHEMA
         assert fh["realizations/0/u1"].attrs["unit"] == "A"
         assert fh["design3d/r"].shape == (1, 3, 3, 100)
     with pytest.raises(CubliError, match="not a corner"):
         other = tmp_path / "other.h5"
         with h5py.File(other, "w") as fh:
             fh.attrs["schema"] = "something"
-        s3.read_corner_hdf5(other)
+        read_corner_hdf5(other)
 
 
 def test_fall_and_bad_settings_are_clear_errors():
@@ -182,9 +190,9 @@ def test_ros2_mcap_log_round_trip(tmp_path):
     d = small_design(R=1, N=40, P=1, Pt=0)
     res = s3.simulate_corner(design=d, settings=s3.CornerSettings(log_imu=True), seed=2)
     path = tmp_path / "corner.mcap"
-    s3.write_corner_mcap(path, res)
+    write_corner_mcap(path, res)
     with pytest.raises(CubliError, match="exists"):
-        s3.write_corner_mcap(path, res)
+        write_corner_mcap(path, res)
     by_topic: dict[str, list] = {}
     with open(path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
@@ -205,7 +213,7 @@ def test_ros2_mcap_log_round_trip(tmp_path):
     np.testing.assert_array_equal([m.angular_velocity.z for _, m in imu], cat["omega_h3"])
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in imu])
     np.testing.assert_array_equal(stamps, np.round(cat["t"] * 1e9).astype(np.int64))
-    assert all(rec.log_time - s == s3.RECEIVE_DELAY_NS
+    assert all(rec.log_time - s == RECEIVE_DELAY_NS
                for (rec, _), s in zip(imu, stamps, strict=True))
     raw = [m for _, m in by_topic["/cubli/imu_raw/4"]]
     np.testing.assert_array_equal([m.linear_acceleration.x for m in raw],
@@ -264,15 +272,15 @@ def test_run_corner_simulation_checks_outputs_first_and_writes(tmp_path):
     out = tmp_path / "c.h5"
     out.write_bytes(b"keep")
     with pytest.raises(CubliError, match="exists"):
-        s3.run_corner_simulation(out, design_path=dpath)
+        run_corner_simulation(out, design_path=dpath)
     assert out.read_bytes() == b"keep"
     with pytest.raises(CubliError, match="input"):
-        s3.run_corner_simulation(dpath, design_path=dpath, force=True)
-    res = s3.run_corner_simulation(out, design_path=dpath, force=True,
+        run_corner_simulation(dpath, design_path=dpath, force=True)
+    res = run_corner_simulation(out, design_path=dpath, force=True,
                                    mcap_output=tmp_path / "c.mcap", seed=4)
-    back = s3.read_corner_hdf5(out)
+    back = read_corner_hdf5(out)
     assert len(back.realizations) == 3 and (tmp_path / "c.mcap").stat().st_size > 0
-    summ = s3.summary(res)
+    summ = summary(res)
     assert summ["samples"] == 120 and summ["segments"] == 3
     with pytest.raises(CubliError, match="not found"):
-        s3.run_corner_simulation(tmp_path / "x.h5", params_path=tmp_path / "none.toml")
+        run_corner_simulation(tmp_path / "x.h5", params_path=tmp_path / "none.toml")

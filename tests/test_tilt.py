@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from cubli_sysid import model3d as m3
-from cubli_sysid import tilt
+from cubli_sysid import corner as m3
+from cubli_sysid.corner import tilt
 from cubli_sysid.errors import CubliError
+from cubli_sysid.io.params import load_nominal_layout, read_imu_layout
 
 G0 = 9.81
 G_I = np.array([0.0, 0.0, -G0])
@@ -74,7 +75,7 @@ def test_noise_gain_closed_form_and_monte_carlo():
     [(P P')^-1]_00 = 1/6 + |c|^2 / (2 h^2) = 1/6 + 3/2 = 5/3 (h = a/2, c = h (1, 1, 1))."""
     est = tilt.TiltEstimator.from_layout(tilt.ImuLayout())
     assert est.noise_gain**2 == pytest.approx(5 / 3, rel=1e-12)
-    nom = tilt.TiltEstimator.from_layout(tilt.load_nominal_layout())
+    nom = tilt.TiltEstimator.from_layout(load_nominal_layout())
     assert nom.noise_gain**2 == pytest.approx(5 / 3, rel=1e-12)
     # Monte Carlo of eq. (35) with i.i.d. noise sigma on every accelerometer axis
     rng = np.random.default_rng(7)
@@ -135,10 +136,10 @@ def test_layout_validation_and_file(tmp_path):
                                  [0, 2, 0]], dtype=float), np.tile(np.eye(3), (6, 1, 1)))
     with pytest.raises(CubliError, match="rotation"):
         tilt.ImuLayout(tilt.ImuLayout().positions, np.tile(2 * np.eye(3), (6, 1, 1)))
-    lay = tilt.load_nominal_layout()
+    lay = load_nominal_layout()
     np.testing.assert_allclose(lay.positions, tilt.ImuLayout().positions)
     np.testing.assert_allclose(lay.rotations, tilt.ImuLayout().rotations, atol=1e-15)
     f = tmp_path / "p.toml"
     f.write_text("[imu]\npositions = [[0, 0, 0]]\n")
     with pytest.raises(CubliError, match="imu"):
-        tilt.read_imu_layout(f)
+        read_imu_layout(f)

@@ -14,13 +14,13 @@ import pytest
 from conftest import run_cli
 
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation import MAX_REALIZATIONS, design_multisine
+from cubli_sysid.excitation.design import MAX_REALIZATIONS, design_multisine
 from cubli_sysid.io import mcap_read
 from cubli_sysid.io.channels import default_channel_map
 from cubli_sysid.io.export import export_paths, split_formats
 from cubli_sysid.io.files import check_input_file, check_output_path, require_suffix
 from cubli_sysid.io.hdf5 import read_design, read_experiment, write_design
-from cubli_sysid.models import read_params
+from cubli_sysid.io.params import read_params
 
 FAST = ("--fs", "50", "--df", "1", "--f-min", "1", "--f-max", "5", "--realizations", "2",
         "--periods", "2")
@@ -367,7 +367,7 @@ def test_report_output_naming_a_directory_is_refused(cli, tmp_path):
 
 
 def test_report_realization_needs_an_experiment(cli, tmp_path):
-    from cubli_sysid.demo import run_demo
+    from cubli_sysid.workflows.demo import run_demo
 
     res = run_demo(tmp_path / "d", fast=True, pdf=False)
     r = cli("report", res.files["frf"], "-o", tmp_path / "r.html", "--realization", "2")
@@ -380,10 +380,10 @@ def test_report_realization_needs_an_experiment(cli, tmp_path):
 def test_design_with_fewer_periods_than_the_log_is_warned(tmp_path):
     import warnings
 
+    from cubli_sysid.edge.simulation import simulate_edge
     from cubli_sysid.errors import CubliWarning
     from cubli_sysid.io.ingest import load_experiment
     from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
-    from cubli_sysid.simulation import simulate_edge
 
     small = dict(fs=50, f_min=0.5, f_max=5, df=0.5, realizations=2, seed=4)
     played = design_multisine(periods=3, **small)

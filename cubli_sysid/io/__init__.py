@@ -1,5 +1,5 @@
 """Input and output at the edges: atomic file writing, HDF5 and MCAP readers and writers."""
 
-from .files import atomic_output, check_input_file, check_output_path, data_path
+from cubli_sysid.io.files import atomic_output, check_input_file, check_output_path, data_path
 
 __all__ = ["atomic_output", "check_input_file", "check_output_path", "data_path"]

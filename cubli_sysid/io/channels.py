@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CubliError
-from .files import data_path, load_toml
+from cubli_sysid.errors import CubliError
+from cubli_sysid.io.files import data_path, load_toml
 
 #: Time sources understood besides a field path.
 HEADER_STAMP = "header.stamp"

@@ -1,35 +1,23 @@
-"""Exports of a multisine design for the firmware and other tools: CSV and a C header.
-
-Files are named after the design file ``-o``: for ``runs/design.h5``
-
-- ``runs/design_r0.csv``, ``runs/design_r1.csv``, ...: one CSV per realization, columns
-  ``t`` [s] and ``r`` [A], every sample of every period (transients included), values in
-  ``%.17g`` so they read back bit for bit;
-- ``runs/design.h``: a C header with one period of each realization as
-  ``static const float`` tables and ``#define`` s of N, R, P, the transient periods and fs.
-
-:func:`make_design_files` is what ``cubli-sysid design`` runs: design, then write the
-design file and every export all together (each atomic; if anything fails, nothing is
-left behind).
-"""
+"""Design exports: CSV tables and the C header for the firmware."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..errors import CubliError
-from ..excitation import Design, DesignSummary, design_multisine, summarize_design
-from .files import atomic_output, check_output_path, require_suffix
+from cubli_sysid import __version__
+from cubli_sysid.errors import CubliError
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.io.files import atomic_output, check_output_path
 
 #: Export formats of ``--export``.
 EXPORT_FORMATS = ("csv", "c")
+
+
 #: Accepted endings of the design file (``-o``).
 DESIGN_SUFFIXES = (".h5", ".hdf5")
 
@@ -40,6 +28,8 @@ def split_formats(formats: Iterable[str]) -> list[str]:
     if isinstance(formats, str):
         formats = [formats]
     return [f.strip() for item in formats for f in str(item).split(",") if f.strip()]
+
+
 #: Prefix of every name in the C header (``CUBLI_MULTISINE_N``, ``cubli_multisine_r0``...).
 C_PREFIX = "cubli_multisine"
 
@@ -198,7 +188,7 @@ def write_design_files(
     list of Path
         The files written, design file first.
     """
-    from .hdf5 import write_design
+    from cubli_sysid.io.hdf5 import write_design
 
     out = Path(output)
     exports = export_paths(out, export, design.realizations)
@@ -221,62 +211,3 @@ def write_design_files(
                 else:
                     t.write_text(format_c_header(design, out.name), encoding="ascii")
     return targets
-
-
-@dataclass(frozen=True)
-class DesignFiles:
-    """Result of :func:`make_design_files`.
-
-    Attributes
-    ----------
-    design : Design
-    summary : DesignSummary
-    files : list of Path
-        Written files, the design file first.
-    """
-
-    design: Design
-    summary: DesignSummary
-    files: list[Path]
-
-
-def make_design_files(
-    output: str | os.PathLike[str],
-    export: Sequence[str] = (),
-    force: bool = False,
-    **options: object,
-) -> DesignFiles:
-    """Design a multisine and write it with its exports (``cubli-sysid design``).
-
-    Parameters
-    ----------
-    output : path-like
-        The HDF5 design file (``-o``).
-    export : sequence of {"csv", "c"}
-        Exports written beside ``output`` (see :func:`export_paths`).
-    force : bool
-        Replace existing outputs.
-    **options
-        Keyword arguments of :func:`cubli_sysid.excitation.design_multisine`.
-
-    Returns
-    -------
-    DesignFiles
-
-    Raises
-    ------
-    CubliError
-        A bad option or output (``output`` must end in .h5 or .hdf5); nothing is written
-        then.
-    """
-    out = require_suffix(output, DESIGN_SUFFIXES, "a design file")
-    amp = options.get("amplitude_spectrum")
-    inputs = [amp] if isinstance(amp, (str, os.PathLike)) else []
-    # fail fast on the outputs (and a bad --export) before designing
-    paths = export_paths(out, export, 1)
-    check_output_path(out, force=force, inputs=inputs)
-    for ps in paths.values():
-        check_output_path(ps[0], force=force, inputs=inputs)
-    design = design_multisine(**options)
-    files = write_design_files(out, design, export, force, inputs=inputs)
-    return DesignFiles(design=design, summary=summarize_design(design), files=files)

@@ -16,7 +16,7 @@ from collections.abc import Iterable, Iterator
 from importlib.resources import files
 from pathlib import Path
 
-from ..errors import CubliError
+from cubli_sysid.errors import CubliError
 
 
 def data_path(*parts: str) -> Path:

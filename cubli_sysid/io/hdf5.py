@@ -1,166 +1,33 @@
-"""HDF5 files of the workbench: design, experiment and FRF (formats in ``docs/``).
-
-Readers treat every file as untrusted: external links, external raw storage and
-virtual datasets (which would read other files) are refused, and dataset sizes are
-checked before anything is read. Writers go through :func:`atomic_output`.
-"""
+"""Design and experiment HDF5 files."""
 
 from __future__ import annotations
 
 import contextlib
 import json
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from .. import __version__
-from ..errors import CubliError
-from ..excitation import Design
-from ..frf import DetectionData, FRFData
-from .files import atomic_output, check_input_file
-
-#: Largest number of elements one dataset may have before the reader refuses it: 2**27
-#: (1 GiB of float64, over 30 days of one signal at 50 Hz). A compressed dataset of
-#: constant values is tiny on disk, so the size must be checked before reading.
-MAX_ELEMENTS = 2**27
+from cubli_sysid import __version__
+from cubli_sysid.errors import CubliError
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
+from cubli_sysid.io.files import atomic_output
+from cubli_sysid.io.h5safe import _attr, _where, open_h5, read_array, safe_child
 
 EXPERIMENT_SCHEMA = "cubli-sysid/experiment"
+
+
 FRF_SCHEMA = "cubli-sysid/frf"
+
+
 DESIGN_SCHEMA = "cubli-sysid/design"
+
+
 SCHEMA_VERSION = 1
-
-#: Signals of an edge experiment and their units.
-SIGNAL_UNITS: dict[str, str] = {
-    "r": "A",
-    "u": "A",
-    "theta_h": "rad",
-    "omega_h": "rad/s",
-    "omega_w": "rad/s",
-}
-
-
-# --------------------------------------------------------------------------- safe reading
-
-
-@contextlib.contextmanager
-def open_h5(path: str | Path, what: str = "HDF5") -> Iterator[h5py.File]:
-    """Open an HDF5 file read-only, turning every failure into a one-line CubliError."""
-    p = check_input_file(path, what)
-    try:
-        fh = h5py.File(p, "r")
-    except OSError as exc:
-        msg = str(exc).split("(")[-1].rstrip(")") if "(" in str(exc) else str(exc)
-        raise CubliError(f"{p}: not a readable HDF5 file ({msg})") from None
-    try:
-        yield fh
-    except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
-        # h5py raises these for corrupt files met while reading
-        if isinstance(exc, CubliError):
-            raise
-        raise CubliError(f"{p}: corrupt or unreadable HDF5 content ({exc})") from None
-    finally:
-        fh.close()
-
-
-def _where(obj: h5py.HLObject) -> str:
-    return f"{Path(obj.file.filename).name}:{obj.name}"
-
-
-def safe_child(group: h5py.Group, name: str, kind: type | None = None, required: bool = True):
-    """Get ``group[name]`` refusing soft/external links, external storage and VDS."""
-    link = group.get(name, getlink=True)
-    if link is None:
-        if required:
-            raise CubliError(f"{_where(group)}: missing {name!r}")
-        return None
-    if isinstance(link, (h5py.ExternalLink, h5py.SoftLink)):
-        raise CubliError(f"{_where(group)}/{name}: links are not accepted (refusing to follow)")
-    obj = group[name]
-    if kind is not None and not isinstance(obj, kind):
-        want = "group" if kind is h5py.Group else "dataset"
-        raise CubliError(f"{_where(obj)}: expected a {want}")
-    if isinstance(obj, h5py.Dataset):
-        if obj.is_virtual:
-            raise CubliError(f"{_where(obj)}: virtual datasets are not accepted")
-        if obj.external:
-            raise CubliError(f"{_where(obj)}: external raw storage is not accepted")
-    return obj
-
-
-def read_array(
-    group: h5py.Group,
-    name: str,
-    ndim: int | None = None,
-    kind: str = "f",
-    shape: Sequence[int | None] | None = None,
-    required: bool = True,
-) -> np.ndarray | None:
-    """Read a dataset after checking links, storage, rank, dtype kind and size.
-
-    Parameters
-    ----------
-    group : h5py.Group
-    name : str
-    ndim : int, optional
-        Required rank.
-    kind : str
-        Accepted numpy dtype kinds: ``"f"`` real (ints accepted and converted),
-        ``"c"`` complex (real accepted), ``"i"`` integer.
-    shape : sequence, optional
-        Required shape, ``None`` entries free.
-    """
-    ds = safe_child(group, name, h5py.Dataset, required=required)
-    if ds is None:
-        return None
-    where = _where(ds)
-    if ndim is not None and ds.ndim != ndim:
-        raise CubliError(f"{where}: expected {ndim}-D data, got shape {ds.shape}")
-    if shape is not None:
-        for want, got in zip(shape, ds.shape, strict=False):
-            if want is not None and want != got:
-                raise CubliError(f"{where}: expected shape {tuple(shape)}, got {ds.shape}")
-    if ds.size > MAX_ELEMENTS:
-        raise CubliError(f"{where}: {ds.size} elements is more than this tool reads")
-    dk = ds.dtype.kind
-    ok = {"f": "fiu", "c": "cfiu", "i": "iu"}[kind]
-    if dk not in ok or ds.dtype.names is not None and kind != "c":
-        if kind == "c" and ds.dtype.names is not None and set(ds.dtype.names) >= {"r", "i"}:
-            pass  # compound complex (h5py default for complex writes it natively anyway)
-        else:
-            raise CubliError(f"{where}: expected {'numeric' if kind != 'c' else 'complex'} "
-                             f"data, got dtype {ds.dtype}")
-    data = ds[()]
-    if kind == "f":
-        return np.asarray(data, dtype=np.float64)
-    if kind == "c":
-        return np.asarray(data, dtype=np.complex128)
-    return np.asarray(data, dtype=np.int64)
-
-
-def _attr(obj: h5py.HLObject, name: str, typ: type, required: bool = True, default=None):
-    if name not in obj.attrs:
-        if required:
-            raise CubliError(f"{_where(obj)}: missing attribute {name!r}")
-        return default
-    v = obj.attrs[name]
-    try:
-        if typ is str:
-            if isinstance(v, bytes):
-                return v.decode("utf-8", "replace")
-            return str(v)
-        if typ is int:
-            if np.ndim(v) != 0 or float(v) != int(v):
-                raise ValueError
-            return int(v)
-        if typ is float:
-            fv = float(v)
-            return fv
-    except (TypeError, ValueError):
-        raise CubliError(f"{_where(obj)}: attribute {name!r} is not a {typ.__name__}") from None
-    return v
 
 
 # --------------------------------------------------------------------------- design
@@ -248,39 +115,6 @@ def read_design(path: str | Path) -> Design:
         if g is None:
             raise CubliError(f"{path}: no /design group (is it a design or experiment file?)")
         return read_design_group(g)
-
-
-# --------------------------------------------------------------------------- experiment
-
-
-@dataclass(frozen=True)
-class Experiment:
-    """A logged (or simulated) multisine experiment.
-
-    Attributes
-    ----------
-    design : Design
-    realizations : list of dict
-        ``realizations[i][signal]`` is a 1-D float array; sample 0 is the first sample of
-        that realization's first transient period.
-    fs : float
-        Sample rate [Hz].
-    units : dict
-        Unit of each signal.
-    metadata : dict
-        Anything JSON-serialisable (simulation settings, true parameters, quality).
-    """
-
-    design: Design
-    realizations: list[dict[str, np.ndarray]]
-    fs: float
-    units: dict[str, str] = field(default_factory=lambda: dict(SIGNAL_UNITS))
-    metadata: dict = field(default_factory=dict)
-
-    @property
-    def signals(self) -> tuple[str, ...]:
-        """Signal names (of the first realization)."""
-        return tuple(self.realizations[0]) if self.realizations else ()
 
 
 def write_experiment(path: str | Path, exp: Experiment, force: bool = False,
@@ -499,112 +333,3 @@ def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[Experi
                     raise CubliError(f"{path}: /realizations/{k}: missing {name!r}")
             reals.append(LazyRealization(g, path, signals))
         yield ExperimentHandle(design, fs, metadata, tuple(keys), tuple(reals), design_r)
-
-
-# --------------------------------------------------------------------------- FRF
-
-
-def write_frf(path: str | Path, frf: FRFData, force: bool = False,
-              design: Design | None = None, inputs: Sequence[str | Path] = ()) -> Path:
-    """Write an FRF file: root schema attributes, group ``/frf`` (and ``/design`` if given)."""
-    with atomic_output(path, force=force, inputs=inputs) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as fh:
-            fh.attrs["schema"] = FRF_SCHEMA
-            fh.attrs["schema_version"] = SCHEMA_VERSION
-            fh.attrs["fs"] = frf.fs
-            fh.attrs["tool_version"] = __version__
-            if design is not None:
-                write_design_group(fh, design)
-            g = fh.create_group("frf", track_order=True)
-            g.attrs["fs"] = frf.fs
-            g.attrs["samples_per_period"] = frf.samples_per_period
-            g.attrs["realizations"] = frf.realizations
-            g.attrs["periods"] = frf.periods
-            g.attrs["outputs"] = np.array(frf.outputs, dtype=h5py.string_dtype())
-            g.attrs["input"] = frf.input
-            g.attrs["quality"] = json.dumps(frf.quality, sort_keys=True, default=_json_default)
-            g.create_dataset("f", data=frf.f).attrs["unit"] = "Hz"
-            g.create_dataset("lines", data=np.asarray(frf.lines, dtype=np.int64))
-            for name in ("G", "var_total", "var_noise", "cov_total", "cov_noise", "U_R", "Y_R"):
-                g.create_dataset(name, data=getattr(frf, name))
-            if frf.G_realizations is not None:
-                g.create_dataset("G_realizations", data=frf.G_realizations)
-            if frf.detection is not None:
-                det = frf.detection
-                dg = g.create_group("detection", track_order=True)
-                dg.attrs["signals"] = np.array(det.signals, dtype=h5py.string_dtype())
-                dg.create_dataset("lines", data=np.asarray(det.lines, dtype=np.int64))
-                dg.create_dataset("f", data=np.asarray(det.f, dtype=float)).attrs["unit"] = "Hz"
-                dg.create_dataset("power", data=np.asarray(det.power, dtype=float))
-                dg.create_dataset("noise", data=np.asarray(det.noise, dtype=float))
-    return Path(path)
-
-
-def read_frf(path: str | Path) -> FRFData:
-    """Read and validate the ``/frf`` group of an FRF file."""
-    with open_h5(path, "FRF") as fh:
-        g = safe_child(fh, "frf", h5py.Group, required=False)
-        if g is None:
-            raise CubliError(f"{path}: no /frf group (is it an FRF file from 'estimate'?)")
-        fs = _attr(g, "fs", float)
-        N = _attr(g, "samples_per_period", int)
-        R = _attr(g, "realizations", int)
-        P = _attr(g, "periods", int)
-        outs = g.attrs.get("outputs")
-        if outs is None:
-            raise CubliError(f"{path}:/frf: missing attribute 'outputs'")
-        outputs = tuple(o.decode() if isinstance(o, bytes) else str(o) for o in np.atleast_1d(outs))
-        ny = len(outputs)
-        f = read_array(g, "f", ndim=1)
-        F = f.size
-        lines = read_array(g, "lines", ndim=1, kind="i", shape=(F,))
-        G = read_array(g, "G", ndim=2, kind="c", shape=(ny, F))
-        vt = read_array(g, "var_total", ndim=2, shape=(ny, F))
-        vn = read_array(g, "var_noise", ndim=2, shape=(ny, F))
-        ct = read_array(g, "cov_total", ndim=3, kind="c", shape=(F, ny, ny))
-        cn = read_array(g, "cov_noise", ndim=3, kind="c", shape=(F, ny, ny))
-        U_R = read_array(g, "U_R", ndim=1, kind="c", shape=(F,))
-        Y_R = read_array(g, "Y_R", ndim=2, kind="c", shape=(ny, F))
-        Gr = read_array(g, "G_realizations", ndim=3, kind="c", shape=(None, ny, F),
-                        required=False)
-        for name, arr in (("f", f), ("G", G), ("var_total", vt), ("var_noise", vn),
-                          ("U_R", U_R), ("Y_R", Y_R)):
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                col = np.argwhere(bad)[0][-1]
-                raise CubliError(
-                    f"{path}:/frf/{name}: {int(bad.sum())} non-finite (NaN/inf) value(s), "
-                    f"first at line {col} ({f[col] if np.isfinite(f[col]) else 'nan'} Hz); "
-                    "re-estimate the FRF")
-        inp = _attr(g, "input", str, required=False, default="u")
-        try:
-            quality = json.loads(_attr(g, "quality", str, required=False, default="{}"))
-        except json.JSONDecodeError:
-            quality = {}
-        detection = _read_detection(path, g)
-    return FRFData(fs=fs, samples_per_period=N, realizations=R, periods=P, outputs=outputs,
-                   lines=lines, f=f, G=G, var_total=vt, var_noise=vn, cov_total=ct,
-                   cov_noise=cn, U_R=U_R, Y_R=Y_R, G_realizations=Gr, input=inp,
-                   quality=quality, detection=detection)
-
-
-def _read_detection(path: str | Path, g: h5py.Group) -> DetectionData | None:
-    """The optional ``/frf/detection`` group (detection-line power and noise)."""
-    dg = safe_child(g, "detection", h5py.Group, required=False)
-    if dg is None:
-        return None
-    sig = dg.attrs.get("signals")
-    if sig is None:
-        raise CubliError(f"{path}:/frf/detection: missing attribute 'signals'")
-    signals = tuple(s.decode() if isinstance(s, bytes) else str(s) for s in np.atleast_1d(sig))
-    lines = read_array(dg, "lines", ndim=1, kind="i")
-    D = lines.size
-    f = read_array(dg, "f", ndim=1, shape=(D,))
-    power = read_array(dg, "power", ndim=2, shape=(len(signals), D))
-    noise = read_array(dg, "noise", ndim=2, shape=(len(signals), D))
-    for name, arr in (("f", f), ("power", power), ("noise", noise)):
-        if not np.all(np.isfinite(arr)) or (name != "f" and np.any(arr < 0)):
-            raise CubliError(f"{path}:/frf/detection/{name}: non-finite or negative values; "
-                             "re-estimate the FRF")
-    return DetectionData(lines=np.asarray(lines, dtype=np.int64), f=f, signals=signals,
-                         power=power, noise=noise)

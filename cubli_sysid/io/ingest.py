@@ -1,55 +1,36 @@
-"""From any log to an :class:`~cubli_sysid.io.hdf5.Experiment` (docs/estimate.md).
-
-Accepted logs: experiment HDF5 files (``docs/simulator.md``), MCAP files (ROS 2 CDR or JSON),
-rosbag2 directories, and foreign HDF5 files (MATLAB v7.3 ``.mat`` included) read through a
-channel map. Several logs may be given; realizations may be split over them in any way.
-
-The pipeline, all of it vectorised over samples:
-
-1. **Extract** each signal of the channel map with its time stamps
-   (:func:`cubli_sysid.io.mcap_read.read_signals`, :func:`read_foreign_hdf5`).
-2. **Time base** (:func:`place_on_grid`): samples are put on the ``fs`` grid of the design.
-   Stamped samples are rounded to the nearest grid instant; headerless samples (receive
-   times, at or after their sample instant and within one sample period) are floored onto
-   it, the grid phase being chosen so that no two receive times share an instant. Logging
-   pauses longer than ``gap`` split the log into segments; inside a segment a missing
-   instant is a dropped sample, two samples on one instant a duplicate. Up to
-   ``max_dropped`` bad samples per signal are repaired by linear interpolation; more are
-   refused, naming the signal, the count and the times.
-3. **Segmentation** (:func:`find_realizations`): each design realization (transient
-   periods included) is located by normalised cross-correlation of the logged reference
-   with the design's reference; the match quality and gain are reported.
-4. **Transient check** (:func:`transient_check`): the first kept period is compared with
-   the scatter of the others; a residual transient is warned about.
-"""
+"""Loading logs (experiment HDF5, MCAP, rosbag2, foreign HDF5) into an experiment."""
 
 from __future__ import annotations
 
 import contextlib
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import CubliError, CubliWarning
-from ..excitation import Design
-from .channels import ChannelMap, default_channel_map, parse_field_path, read_channel_map
-from .hdf5 import CORNER_SCHEMA
-from .mcap_read import RawSignal, is_mcap
-
-if TYPE_CHECKING:
-    from .hdf5 import Experiment
-
-#: Normalised cross-correlation below which a reference does not match the design.
-MATCH_THRESHOLD = 0.95
-#: Relative gain error of the logged reference that triggers a warning.
-GAIN_TOLERANCE = 0.02
-#: Residual-transient statistic above which a warning is given (1 when stationary).
-TRANSIENT_THRESHOLD = 3.0
-
+from cubli_sysid.errors import CubliError, CubliWarning
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.experiment import Experiment
+from cubli_sysid.io.channels import (
+    ChannelMap,
+    default_channel_map,
+    parse_field_path,
+    read_channel_map,
+)
+from cubli_sysid.io.grid import Segment, place_on_grid
+from cubli_sysid.io.hdf5 import CORNER_SCHEMA
+from cubli_sysid.io.mcap_common import RawSignal, is_mcap
+from cubli_sysid.io.segmentation import (
+    GAIN_TOLERANCE,
+    MATCH_THRESHOLD,
+    TRANSIENT_THRESHOLD,
+    Match,
+    find_realizations,
+    transient_check,
+    transient_from_spectra,
+)
 
 # --------------------------------------------------------------------------- file kinds
 
@@ -58,7 +39,7 @@ def log_kind(path: str | Path) -> str:
     """``"experiment"``, ``"hdf5"`` (foreign), ``"mcap"`` or raise CubliError."""
     import h5py
 
-    from .hdf5 import is_experiment_file
+    from cubli_sysid.io.hdf5 import is_experiment_file
 
     p = Path(path)
     if not p.exists():
@@ -106,7 +87,7 @@ def read_foreign_hdf5(path: str | Path, chmap: ChannelMap, fs: float) -> dict[st
     """
     import h5py
 
-    from .hdf5 import open_h5, read_array
+    from cubli_sysid.io.h5safe import open_h5, read_array
 
     p = Path(path)
 
@@ -170,474 +151,6 @@ def read_foreign_hdf5(path: str | Path, chmap: ChannelMap, fs: float) -> dict[st
     return out
 
 
-# --------------------------------------------------------------------------- time base
-
-
-@dataclass
-class Segment:
-    """A stretch of log on one sample grid.
-
-    Attributes
-    ----------
-    signals : dict of str to ndarray
-        Equal-length arrays on the grid.
-    t0 : float
-        Time of sample 0 [s] (the log's clock).
-    source : str
-        File name(s) it came from.
-    """
-
-    signals: dict[str, np.ndarray]
-    t0: float
-    source: str
-
-    @property
-    def length(self) -> int:
-        """Samples in the segment."""
-        return len(next(iter(self.signals.values())))
-
-
-def _circ_phase(t: np.ndarray, T: float) -> float:
-    """Circular mean of ``t mod T`` (grid phase of stamped samples) [s]."""
-    z = np.mean(np.exp(2j * np.pi * t / T))
-    return float(np.angle(z) / (2 * np.pi) * T) % T
-
-
-def _headerless_phase(times: list[np.ndarray], T: float) -> float:
-    """Grid phase for receive times: the one that puts consecutive messages on consecutive
-    instants as often as possible.
-
-    For consecutive receive times ``a < b`` of one topic (each at or after its sample
-    instant, within one period), ``floor((t - phi)/T)`` steps by exactly one iff the grid
-    phase ``phi`` (mod T) lies in the arc ``(a, b]`` when ``b - a < T``, or outside the arc
-    ``(a, b - T]`` when ``T <= b - a < 2T``. The phase covered by most "good" arcs is found
-    by a sweep over the arc ends (vectorised, ``O(n log n)``); among equivalent phases the
-    one making the smallest receive delay zero is returned.
-    """
-    s_good, l_good, s_bad, l_bad = [], [], [], []
-    for t in times:
-        t = np.sort(t)
-        a, dt = t[:-1], np.diff(t)
-        m1 = dt < T
-        m2 = (dt >= T) & (dt < 2 * T)
-        s_good.append(a[m1] % T)
-        l_good.append(dt[m1])
-        s_bad.append(a[m2] % T)
-        l_bad.append(dt[m2] - T)
-    sg, lg = np.concatenate(s_good), np.concatenate(l_good)
-    sb, lb = np.concatenate(s_bad), np.concatenate(l_bad)
-
-    def cover(s0: np.ndarray, ln: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Arcs (s, s + l] on the circle [0, T) covering each x."""
-        ss, ee = np.sort(s0), np.sort(s0 + ln)
-        c = np.zeros(x.shape, dtype=np.int64)
-        for y in (x, x + T):
-            c += np.searchsorted(ss, y, side="left") - np.searchsorted(ee, y, side="left")
-        return c
-
-    ends = np.concatenate([(sg + lg) % T, (sb + lb) % T, sg, sb])
-    if ends.size == 0:
-        return float(np.concatenate(times).min() % T)
-    cand = np.unique(ends)
-    bad = (sg.size - cover(sg, lg, cand)) + cover(sb, lb, cand)
-    x = float(cand[int(np.argmin(bad))])
-    allt = np.concatenate(times)
-    e = (allt - x) - np.floor((allt - x) / T + 1e-7) * T
-    return float((x + e.min()) % T)
-
-
-def _times_since_start(phase: float, lo: int, T: float):  # noqa: ANN202
-    def t_of(idx: np.ndarray) -> list[float]:
-        return [round(float(phase + (lo + i) * T), 6) for i in idx[:10]]
-
-    return t_of
-
-
-def place_on_grid(
-    raw: Mapping[str, RawSignal],
-    fs: float,
-    max_dropped: int = 0,
-    gap: float | None = None,
-    source: str = "log",
-) -> tuple[list[Segment], dict]:
-    """Put logged samples on the ``fs`` grid, split at logging pauses, repair or refuse drops.
-
-    Parameters
-    ----------
-    raw : mapping of signal to RawSignal
-    fs : float
-        Sample rate of the design [Hz].
-    max_dropped : int
-        Bad samples (dropped, or duplicated with different values) tolerated per signal;
-        they are linearly interpolated. More raise CubliError.
-    gap : float, optional
-        A pause without any message longer than this [s] starts a new segment
-        (default 25 sample periods).
-    source : str
-        Name for messages.
-
-    Returns
-    -------
-    segments : list of Segment
-    facts : dict
-        ``dropped``/``duplicates`` (count and times per signal), ``jitter`` of headerless
-        signals [s], ``segments`` (start time and length).
-    """
-    T = 1.0 / fs
-    gap = 25 * T if gap is None else float(gap)
-    names = list(raw)
-    for s in names:
-        r = raw[s]
-        if r.values.size == 0:
-            raise CubliError(f"{source}: signal {s} (topic {r.topic}) has no samples")
-        bad = ~np.isfinite(r.values)
-        if bad.any():
-            raise CubliError(f"{source}: signal {s} (topic {r.topic}, field {r.field!r}): "
-                             f"{int(bad.sum())} NaN/inf sample(s), first at "
-                             f"{(r.t_ns[bad][0] - r.t_ns.min()) * 1e-9:.3f} s after its first "
-                             "sample")
-    for s in names:  # a log at another rate would otherwise show as drops or duplicates
-        dt = np.diff(np.unique(raw[s].t_ns)) * 1e-9
-        if dt.size >= 8:
-            med = float(np.median(dt))
-            if abs(med * fs - 1.0) > 0.02:
-                raise CubliError(
-                    f"{source}: signal {s} (topic {raw[s].topic}) is sampled every "
-                    f"{1e3 * med:.3f} ms ({1 / med:.4g} Hz) but the design's fs is {fs:g} Hz; "
-                    "wrong design file or logging rate?")
-    t_ref = min(int(raw[s].t_ns.min()) for s in names)
-    tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
-    vals, fidx = {}, {}
-    for s in names:
-        o = np.argsort(tt[s], kind="stable")
-        tt[s] = tt[s][o]
-        vals[s] = raw[s].values[o]
-        fi = raw[s].file_index
-        fidx[s] = fi[o] if fi is not None else None
-    pooled = np.sort(np.concatenate(list(tt.values())))
-    breaks = np.flatnonzero(np.diff(pooled) > gap)
-    edges = np.concatenate([[pooled[0] - 1.0], pooled[breaks] + gap / 2, [pooled[-1] + 1.0]])
-    segments: list[Segment] = []
-    facts: dict = {"dropped": {}, "duplicates": {}, "jitter": {}, "segments": [],
-                   "trimmed": {}}
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        sel = {s: (tt[s] > a) & (tt[s] <= b) for s in names}
-        if any(not m.any() for m in sel.values()):
-            missing = [s for s in names if not sel[s].any()][0]
-            facts.setdefault("skipped_segments", []).append(
-                {"t": float(a + t_ref * 1e-9), "missing": missing})
-            continue
-        ts = {s: tt[s][sel[s]] for s in names}
-        vs = {s: vals[s][sel[s]] for s in names}
-        stamped = [s for s in names if not raw[s].headerless]
-        if stamped:
-            phase = _circ_phase(np.concatenate([ts[s] for s in stamped]), T)
-        else:
-            phase = _headerless_phase([ts[s] for s in names], T)
-        n: dict[str, np.ndarray] = {}
-        for s in names:
-            if raw[s].headerless:
-                n[s] = np.floor((ts[s] - phase) / T + 1e-7).astype(np.int64)
-                delay = ts[s] - (phase + n[s] * T)
-                j = facts["jitter"].setdefault(s, {"min": np.inf, "max": -np.inf,
-                                                   "sum": 0.0, "count": 0})
-                j["min"] = min(j["min"], float(delay.min()))
-                j["max"] = max(j["max"], float(delay.max()))
-                j["sum"] += float(delay.sum())
-                j["count"] += int(delay.size)
-            else:
-                n[s] = np.round((ts[s] - phase) / T).astype(np.int64)
-        lo = max(int(n[s].min()) for s in names)
-        hi = min(int(n[s].max()) for s in names)
-        if hi - lo < 1:
-            continue
-        L = hi - lo + 1
-        seg_sig: dict[str, np.ndarray] = {}
-        for s in names:
-            keep = (n[s] >= lo) & (n[s] <= hi)
-            trimmed = int((~keep).sum())
-            if trimmed:
-                facts["trimmed"][s] = facts["trimmed"].get(s, 0) + trimmed
-            k = n[s][keep] - lo
-            v = vs[s][keep]
-            cnt = np.bincount(k, minlength=L)
-            x = np.full(L, np.nan)
-            x[k] = v  # the last of duplicates wins
-            first = np.full(L, np.nan)
-            first[k[::-1]] = v[::-1]  # the first wins
-            dup = np.flatnonzero(cnt > 1)
-            conflict = dup[first[dup] != x[dup]]
-            drop = np.flatnonzero(cnt == 0)
-            t_of = _times_since_start(phase, lo, T)
-            if dup.size:
-                d = facts["duplicates"].setdefault(s, {"count": 0, "conflicting": 0,
-                                                       "times": []})
-                d["count"] += int((cnt[dup] - 1).sum())
-                d["conflicting"] += int(conflict.size)
-                d["times"] += t_of(dup)
-            if drop.size:
-                d = facts["dropped"].setdefault(s, {"count": 0, "times": []})
-                d["count"] += int(drop.size)
-                d["times"] += t_of(drop)
-            nbad = (facts["dropped"].get(s, {}).get("count", 0)
-                    + facts["duplicates"].get(s, {}).get("conflicting", 0))
-            if nbad > max_dropped:
-                times = (facts["dropped"].get(s, {}).get("times", [])
-                         + facts["duplicates"].get(s, {}).get("times", []))
-                tl = ", ".join(f"{t:.3f}" for t in sorted(times)[:5])
-                raise CubliError(
-                    f"{source}: signal {s} (topic {raw[s].topic}): "
-                    f"{facts['dropped'].get(s, {}).get('count', 0)} dropped and "
-                    f"{facts['duplicates'].get(s, {}).get('conflicting', 0)} conflicting "
-                    f"duplicate sample(s) at t = {tl} s after the log start; the tolerance "
-                    f"is {max_dropped} "
-                    "(--max-dropped)")
-            if drop.size:
-                good = np.flatnonzero(cnt > 0)
-                x[drop] = np.interp(drop, good, x[good])
-            seg_sig[s] = x
-        t0 = float(phase + lo * T + t_ref * 1e-9)
-        seg_source = source
-        s0 = names[0]
-        if fidx[s0] is not None and raw[s0].files:
-            used = np.unique(fidx[s0][sel[s0]])
-            seg_source = ", ".join(raw[s0].files[i] for i in used)
-        segments.append(Segment(seg_sig, t0, seg_source))
-        facts["segments"].append({"t0": t0, "samples": L, "source": seg_source})
-    for _s, j in facts["jitter"].items():
-        j["mean"] = j.pop("sum") / max(j.pop("count"), 1)
-    if not segments:
-        raise CubliError(f"{source}: no stretch of log where all signals "
-                         f"({', '.join(names)}) were recorded together")
-    return segments, facts
-
-
-# --------------------------------------------------------------------------- segmentation
-
-
-@dataclass(frozen=True)
-class Match:
-    """Where a design realization was found."""
-
-    realization: int
-    segment: int
-    start: int
-    match: float
-    gain: float
-    t_start: float | None
-    source: str
-
-    def as_dict(self) -> dict:
-        """JSON-friendly form."""
-        return {"realization": self.realization, "segment": self.segment,
-                "start_sample": self.start, "match": self.match, "gain": self.gain,
-                "t_start": self.t_start, "source": self.source}
-
-
-def _ncc(x: np.ndarray, tmpl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised cross-correlation and least-squares gain of ``tmpl`` at every offset."""
-    from scipy.signal import correlate
-
-    L = tmpl.size
-    c = correlate(x, tmpl, mode="valid", method="fft")
-    cs = np.concatenate([[0.0], np.cumsum(x * x)])
-    e_win = cs[L:] - cs[:-L]
-    e_t = float(tmpl @ tmpl)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ncc = np.where(e_win > 0, c / np.sqrt(np.maximum(e_win, 1e-300) * e_t), 0.0)
-    return ncc, c / e_t
-
-
-def _incomplete(segments: Sequence[Segment], design: Design, reference: str, i: int,
-                threshold: float) -> None:
-    """Raise a 'too few periods' error if realization ``i`` starts somewhere but is cut."""
-    N = design.samples_per_period
-    first = design.r_full(i)[:N]
-    for seg in segments:
-        x = seg.signals[reference]
-        if x.size < N:
-            continue
-        ncc, _ = _ncc(x, first)
-        hit = np.flatnonzero(ncc >= threshold)
-        if not hit.size:
-            continue
-        # runs of consecutive matching periods (hits N apart, +-1 sample): a realization
-        # is a run; one shorter than the design's periods was cut (log end, or the next
-        # realization started early)
-        step = np.diff(hit)
-        cont = np.abs(step - N) <= 1
-        starts = np.concatenate([[0], np.flatnonzero(~cont & (step > 1)) + 1])
-        found = None
-        for a in starts:
-            b = a
-            while b + 1 < hit.size and (abs(int(hit[b + 1] - hit[b]) - N) <= 1
-                                        or hit[b + 1] - hit[b] <= 1):
-                b += 1
-            k0, k1 = int(hit[a]), int(hit[b])
-            periods = round((k1 - k0) / N) + 1
-            have = seg.length - k0 if k1 + 2 * N > seg.length else periods * N
-            if have < design.samples_per_realization:
-                found = (k0, have)
-                break
-        if found is not None:
-            k, have = found
-            where = (f"t = {seg.t0 + k / design.fs:.3f} s" if np.isfinite(seg.t0)
-                     else f"sample {k}")
-            raise CubliError(
-                f"signal {reference}: design realization {i} starts at {where} in "
-                f"{seg.source} but only {have} of its {design.samples_per_realization} "
-                f"samples ({have / N:.2f} of {design.transient_periods} transient + "
-                f"{design.periods} periods) were logged: too few periods")
-
-
-def _warn_extra_periods(x: np.ndarray, start: int, design: Design, i: int, reference: str,
-                        source: str, threshold: float) -> None:
-    """Warn when the log plays realization ``i`` for a whole period more than the design
-    says, just before or after the matched stretch: the design's periods (or transient
-    periods) then differ from the experiment's, and the start found is one of several."""
-    N = design.samples_per_period
-    per = design.r()[i]
-    for lo, where in ((start - N, "before"), (start + design.samples_per_realization, "after")):
-        if lo < 0 or lo + N > x.size:
-            continue
-        w = x[lo:lo + N]
-        den = float(np.sqrt(np.dot(w, w) * np.dot(per, per)))
-        if den > 0 and float(np.dot(w, per)) / den >= threshold:
-            warnings.warn(
-                f"signal {reference}: {source} plays design realization {i} for at least "
-                f"one more period {where} the {design.transient_periods} + {design.periods} "
-                "periods of the design: is it the design of this experiment? (its start is "
-                "then ambiguous by whole periods)", CubliWarning, stacklevel=3)
-            return
-
-
-def find_realizations(
-    segments: Sequence[Segment],
-    design: Design,
-    reference: str = "r",
-    threshold: float = MATCH_THRESHOLD,
-) -> list[Match]:
-    """Locate every design realization in the segments by matching the logged reference.
-
-    Returns
-    -------
-    list of Match
-        One per design realization, in design order.
-
-    Raises
-    ------
-    CubliError
-        A realization that matches nowhere (best correlation below ``threshold``), or two
-        realizations found overlapping.
-    """
-    R = design.realizations
-    out: list[Match] = []
-    L = design.samples_per_realization
-    for i in range(R):
-        tmpl = design.r_full(i)
-        best: tuple[float, int, int, float] | None = None
-        nccs: dict[int, np.ndarray] = {}
-        for si, seg in enumerate(segments):
-            x = seg.signals[reference]
-            if x.size < tmpl.size:
-                continue
-            ncc, gain = _ncc(x, tmpl)
-            nccs[si] = ncc
-            k = int(np.argmax(ncc))
-            if best is None or ncc[k] > best[0]:
-                best = (float(ncc[k]), si, k, float(gain[k]))
-        m, si, k, g = best if best is not None else (0.0, 0, 0, 0.0)
-        if best is None or m < threshold:
-            _incomplete(segments, design, reference, i, threshold)
-        if best is None:
-            raise CubliError(
-                f"signal {reference}: no stretch of log is long enough for design "
-                f"realization {i} ({tmpl.size} samples = {design.transient_periods} transient "
-                f"+ {design.periods} periods; the longest has "
-                f"{max(s.length for s in segments)} samples): too few periods")
-        if m < threshold:
-            seg = segments[si]
-            raise CubliError(
-                f"signal {reference}: the logged reference does not match design "
-                f"realization {i} (best normalised correlation {m:.3f} at "
-                f"t = {seg.t0 + k / design.fs:.3f} s in {seg.source}; need >= {threshold}); "
-                "wrong design file, channel or scale?")
-        seg = segments[si]
-        t_start = seg.t0 + k / design.fs if np.isfinite(seg.t0) else None
-        out.append(Match(i, si, k, m, g, t_start, seg.source))
-        _warn_extra_periods(seg.signals[reference], k, design, i, reference, seg.source,
-                            threshold)
-        for sj, ncc in nccs.items():
-            c = ncc.copy()
-            if sj == si:
-                c[max(k - L // 2, 0):k + L // 2] = 0.0
-            if c.size and c.max() >= threshold:
-                warnings.warn(
-                    f"signal {reference}: design realization {i} also matches in "
-                    f"{segments[sj].source} (correlation {c.max():.3f}); using the best "
-                    f"match in {seg.source}", CubliWarning, stacklevel=2)
-    for a in out:
-        for b in out:
-            if a.realization < b.realization and a.segment == b.segment \
-                    and abs(a.start - b.start) < L:
-                raise CubliError(
-                    f"signal {reference}: design realizations {a.realization} and "
-                    f"{b.realization} were found overlapping in {segments[a.segment].source}")
-    return out
-
-
-# --------------------------------------------------------------------------- transient
-
-
-def transient_check(design: Design, realization: Mapping[str, np.ndarray],
-                    signals: Sequence[str]) -> dict[str, float]:
-    """Residual-transient statistic of each signal of one realization (about 1 if none).
-
-    At each excited line ``k``, with ``X_p`` the spectra of the kept periods (transient
-    periods dropped), ``m`` the mean of periods 2..P and
-    ``s^2 = sum_{p>=2} |X_p - m|^2 / (P-2)`` their scatter,
-    ``z_k = |X_1 - m|^2 / ((1 + 1/(P-1)) s^2)`` is F(2, 2(P-2))-distributed when the
-    first kept period is like the others (stationary noise, steady periodic response).
-    The statistic is the median of ``z_k`` over the lines divided by the median of that
-    F distribution, ``(P-2) (2^(1/(P-2)) - 1)``: about 1 without a transient, large with
-    one. Normalising line by line makes it insensitive to coloured noise (the slow wheel
-    rate). NaN when ``P < 3`` or the periods are identical.
-    """
-    from ..frf import period_spectra
-
-    N, P, Pt = design.samples_per_period, design.periods, design.transient_periods
-    if P < 3:
-        return {s: float("nan") for s in signals}
-    X = period_spectra(np.stack([np.asarray(realization[s], dtype=float) for s in signals]),
-                       N, design.lines, skip=Pt, periods=P)  # (ns, P, F)
-    return transient_from_spectra(X, signals)
-
-
-def transient_from_spectra(X: np.ndarray, signals: Sequence[str]) -> dict[str, float]:
-    """:func:`transient_check` from period spectra ``X`` of shape (ns, P, F).
-
-    The statistic only uses magnitudes of differences between periods at each line, so
-    spectra multiplied line by line by a unit phase (reference-aligned ones) give the same.
-    """
-    P = X.shape[1]
-    out: dict[str, float] = {}
-    if P < 3:
-        return {s: float("nan") for s in signals}
-    f_median = (P - 2) * (2.0 ** (1.0 / (P - 2)) - 1.0)
-    m = X[:, 1:].mean(axis=1)
-    s2 = np.sum(np.abs(X[:, 1:] - m[:, None]) ** 2, axis=1) / (P - 2)
-    d2 = np.abs(X[:, 0] - m) ** 2
-    scale = np.max(np.abs(m), axis=1, keepdims=True) ** 2
-    ok = s2 > 1e-24 * np.maximum(scale, 1e-300)
-    for i, s in enumerate(signals):
-        if not ok[i].any():
-            out[s] = float("nan")
-            continue
-        z = d2[i][ok[i]] / ((1 + 1 / (P - 1)) * s2[i][ok[i]])
-        out[s] = float(np.median(z) / f_median)
-    return out
-
-
 # --------------------------------------------------------------------------- top level
 
 
@@ -651,7 +164,7 @@ class _Pieces:
 def _as_design(design: Design | str | Path | None) -> Design | None:
     if design is None or isinstance(design, Design):
         return design
-    from .hdf5 import read_design
+    from cubli_sysid.io.hdf5 import read_design
 
     return read_design(design)
 
@@ -732,7 +245,8 @@ def load_experiment(
         ``realizations`` (source, start time, start sample, match, gain), ``dropped``,
         ``duplicates``, ``jitter``, ``segments``, ``transient`` and ``warnings``.
     """
-    from .hdf5 import SIGNAL_UNITS, Experiment, read_design, read_experiment
+    from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
+    from cubli_sysid.io.hdf5 import read_design, read_experiment
 
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -771,7 +285,7 @@ def load_experiment(
             pieces.segments += segs
             pieces.facts.append(facts)
     if mcaps:
-        from .mcap_read import read_signals
+        from cubli_sysid.io.mcap_read import read_signals
 
         cm = (chmap or default_channel_map()).subset(names)
         raw = read_signals(mcaps, cm)
@@ -921,7 +435,7 @@ def experiment_stream(
 
 def _build_stream(stack: contextlib.ExitStack, plist: list[Path], design, input: str,  # noqa: ANN001
                   outputs: Sequence[str], reference: str, warn: bool) -> ExperimentStream | None:
-    from .hdf5 import open_experiment
+    from cubli_sysid.io.hdf5 import open_experiment
 
     names = tuple(dict.fromkeys((reference, input, *outputs)))
     try:
@@ -930,7 +444,7 @@ def _build_stream(stack: contextlib.ExitStack, plist: list[Path], design, input:
         return None
     if not plist or any(k != "experiment" for k in kinds):
         return None
-    from ..frf import period_spectra
+    from cubli_sysid.frf.estimator import period_spectra
 
     try:
         handles = [stack.enter_context(open_experiment(p, names)) for p in plist]
@@ -976,89 +490,3 @@ def _build_stream(stack: contextlib.ExitStack, plist: list[Path], design, input:
         return None
     return ExperimentStream(dsg, order, plist, input, outputs, reference, warn,
                             [h.metadata for h in handles], ref_spectra)
-
-
-# --------------------------------------------------------------------------- inspect
-
-
-def inspect_log(path: str | Path) -> dict:
-    """What a log holds: MCAP topics (type, count, rate, time span, field paths) or HDF5
-    datasets (path, shape, dtype). The result is JSON-friendly."""
-    import h5py
-
-    p = Path(path)
-    if not p.exists():
-        raise CubliError(f"log not found: {p}")
-    if is_mcap(p):
-        kind = "mcap"
-    else:
-        try:
-            ok = p.is_file() and h5py.is_hdf5(p)
-        except OSError:
-            ok = False
-        if not ok:
-            raise CubliError(f"{p}: neither MCAP nor HDF5")
-        kind = "hdf5"
-    if kind == "mcap":
-        from .mcap_read import inspect_mcap
-
-        infos = inspect_mcap(p)
-        t0 = min((i.first_s for i in infos), default=0.0)
-        t1 = max((i.last_s for i in infos), default=0.0)
-        return {"kind": "mcap", "path": p.name, "duration_s": t1 - t0,
-                "topics": [i.as_dict() for i in infos]}
-    from .hdf5 import open_h5
-
-    datasets: list[dict] = []
-    with open_h5(p, "log") as fh:
-        def visit(name: str, obj) -> None:  # noqa: ANN001
-            if isinstance(obj, h5py.Dataset):
-                cls = obj.attrs.get("MATLAB_class")
-                datasets.append({"path": "/" + name, "shape": list(obj.shape),
-                                 "dtype": str(obj.dtype),
-                                 "matlab_class": cls.decode() if isinstance(cls, bytes)
-                                 else (str(cls) if cls is not None else None)})
-
-        fh.visititems(visit)
-        attrs = {k: _json_attr(v) for k, v in fh.attrs.items() if k != "metadata"}
-    return {"kind": kind, "path": p.name, "attributes": attrs, "datasets": datasets}
-
-
-def _json_attr(v: object) -> object:
-    """An HDF5 attribute as a JSON value: numbers stay numbers (non-finite ones, which JSON
-    lacks, become strings), arrays become lists, bytes are decoded."""
-    if isinstance(v, bytes):
-        return v.decode("utf-8", "replace")
-    if isinstance(v, np.ndarray):
-        if v.size <= 1000 and v.dtype.kind in "biufSU":
-            return _json_attr(v.tolist())
-        return f"array {v.shape} {v.dtype}"
-    if isinstance(v, (list, tuple)):
-        return [_json_attr(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return f if np.isfinite(f) else str(f)
-    return str(v)
-
-
-def format_inspection(info: dict) -> str:
-    """Plain-text form of :func:`inspect_log`."""
-    lines = [f"{info['path']}: {info['kind']}"]
-    if info["kind"] == "mcap":
-        lines[0] += f", {len(info['topics'])} topics, duration {info['duration_s']:.3f} s"
-        for t in info["topics"]:
-            lines.append(f"{t['topic']}  [{t['type']}, {t['encoding']}]  {t['count']} messages"
-                         f", {t['rate_hz']:.3f} Hz, {t['last_s'] - t['first_s']:.3f} s")
-            for fp, typ in t["fields"]:
-                lines.append(f"    {fp}: {typ}")
-    else:
-        for k, v in info.get("attributes", {}).items():
-            lines.append(f"  @{k} = {v}")
-        for d in info["datasets"]:
-            mc = f" (MATLAB {d['matlab_class']})" if d.get("matlab_class") else ""
-            lines.append(f"{d['path']}  {tuple(d['shape'])} {d['dtype']}{mc}")
-    return "\n".join(lines)

@@ -20,8 +20,8 @@ import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from ..errors import CubliError
-from .files import atomic_output
+from cubli_sysid.errors import CubliError
+from cubli_sysid.io.files import atomic_output
 
 
 def _plain(o: Any) -> Any:
@@ -153,7 +153,7 @@ def write_signals_json_mcap(
     header : sequence of str, optional
         Topics that get ``header.stamp = {sec, nanosec}`` (default: all).
     """
-    from .channels import parse_field_path
+    from cubli_sysid.io.channels import parse_field_path
 
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
     delay = np.broadcast_to(np.asarray(log_delay_ns, dtype=np.int64), stamps_ns.shape)

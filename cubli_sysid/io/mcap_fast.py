@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .channels import LOG_TIME, ChannelMap
+from cubli_sysid.io.channels import LOG_TIME, ChannelMap
 
 #: Byte size (and CDR alignment) of the ROS 2 primitive types.
 PRIMITIVE_SIZES = {
@@ -439,7 +439,7 @@ def read_signals_fast(paths: Sequence[str | Path], chmap: ChannelMap) -> dict | 
     dict of str to RawSignal, or None
         Exactly what :func:`cubli_sysid.io.mcap_read.read_signals` returns.
     """
-    from .mcap_read import RawSignal, mcap_files
+    from cubli_sysid.io.mcap_common import RawSignal, mcap_files
 
     try:
         files = [f for p in paths for f in mcap_files(p)]

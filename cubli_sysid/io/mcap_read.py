@@ -1,19 +1,4 @@
-"""Reading MCAP logs: ROS 2 (CDR + ros2msg schemas) and JSON (jsonschema, as Foxglove writes).
-
-A log is an ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` next to ``.mcap``
-files). :func:`read_signals` pulls the signals of a channel map out of one or more logs
-with their time stamps; :func:`inspect_mcap` lists what a log holds so a channel map can be
-written for it.
-
-Logs from robots are often damaged, so both read record by record
-(:func:`scan_messages`) instead of trusting the summary and index: a file without summary
-or index reads like any other; a truncated or corrupt tail ends the scan and what came
-before is used, with a CubliWarning saying how many bytes and messages were read; a chunk
-that does not decompress is skipped (and counted); chunk sizes are checked before anything
-is allocated. A file of which no message can be read is refused. Messages that do not
-decode with their schema, fields that do not exist and non-numeric values are CubliErrors
-naming file, topic and field.
-"""
+"""MCAP reading through the stock decoders, with record-by-record salvage."""
 
 from __future__ import annotations
 
@@ -31,41 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CubliError, CubliWarning
-from .channels import (
+from cubli_sysid.errors import CubliError, CubliWarning
+from cubli_sysid.io.channels import (
     LOG_TIME,
     ChannelMap,
-    format_field_path,
     get_field,
     stamp_nanoseconds,
 )
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-def is_mcap(path: str | Path) -> bool:
-    """True for a rosbag2 directory or a file starting with the MCAP magic bytes."""
-    p = Path(path)
-    if p.is_dir():
-        return (p / "metadata.yaml").is_file() or any(p.glob("*.mcap"))
-    try:
-        with open(p, "rb") as fh:
-            return fh.read(8) == MCAP_MAGIC
-    except OSError:
-        return False
-
-
-def mcap_files(path: str | Path) -> list[Path]:
-    """The ``.mcap`` files of a log path (a file, or a rosbag2 directory)."""
-    p = Path(path)
-    if not p.exists():
-        raise CubliError(f"log not found: {p}")
-    if p.is_dir():
-        files = sorted(p.glob("*.mcap"))
-        if not files:
-            raise CubliError(f"{p}: directory holds no .mcap files (is it a rosbag2 bag?)")
-        return files
-    return [p]
+from cubli_sysid.io.mcap_common import MCAP_MAGIC, RawSignal, mcap_files
 
 
 class _JsonDecoderFactory:
@@ -95,6 +53,8 @@ def _open(p: Path):  # noqa: ANN202
 #: Largest decompressed chunk accepted [bytes]: a corrupt size field must not make the
 #: reader allocate absurd memory.
 MAX_CHUNK_BYTES = 1 << 30
+
+
 #: Largest compression ratio believed for one chunk (zstd of constant data reaches ~1000).
 MAX_CHUNK_RATIO = 20_000
 
@@ -337,36 +297,6 @@ def _scan_report(path: Path) -> ScanReport:
     return ScanReport(path.name, size)
 
 
-@dataclass
-class RawSignal:
-    """Samples of one signal as logged.
-
-    Attributes
-    ----------
-    signal : str
-    topic, field : str
-    t_ns : ndarray of int64
-        Time of each sample [ns]: its stamp, or its log (receive) time when ``headerless``.
-    values : ndarray of float
-        Logged values times the channel's scale (SI).
-    headerless : bool
-        True if the times are receive times (``log_time``), not sample instants.
-    file_index : ndarray of int, optional
-        For each sample, its file in ``files``.
-    files : tuple of str
-        Names of the files the samples came from.
-    """
-
-    signal: str
-    topic: str
-    field: str
-    t_ns: np.ndarray
-    values: np.ndarray
-    headerless: bool
-    file_index: np.ndarray | None = None
-    files: tuple[str, ...] = ()
-
-
 def summary_topics(files: Sequence[Path]) -> set[str] | None:
     """Topics of every channel of ``files`` from their summary sections, without reading a
     message; ``None`` if any file lacks a complete summary (no footer or summary, no
@@ -406,7 +336,9 @@ def read_signals(paths: Sequence[str | Path], chmap: ChannelMap) -> dict[str, Ra
         A topic missing from every file, a field path that does not exist in the message,
         a non-numeric field, or an undecodable message; the message names topic and field.
     """
-    from .mcap_fast import read_signals_fast  # vectorised ROS 2 path; None = not vouched for
+    from cubli_sysid.io.mcap_fast import (
+        read_signals_fast,  # vectorised ROS 2 path; None = not vouched for
+    )
 
     files = [f for p in paths for f in mcap_files(p)]
     by_topic: dict[str, list] = {}
@@ -577,8 +509,3 @@ def inspect_mcap(path: str | Path) -> list[TopicInfo]:
         out.append(TopicInfo(topic, meta[topic][0], meta[topic][1], int(n), float(t[0]),
                              float(t[-1]), rate, fields))
     return out
-
-
-__all__ = ["RawSignal", "ScanReport", "TopicInfo", "field_paths", "format_field_path",
-           "inspect_mcap", "is_mcap", "mcap_files", "read_signals", "scan_messages",
-           "summary_topics"]

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import atomic_output
+from cubli_sysid.io.files import atomic_output
 
 # ROS 2 message definitions (field lists of the ROS 2 interfaces packages; without the
 # comments of the originals).
@@ -120,8 +120,8 @@ def write_ros2_mcap(path: str | Path, sim_result, force: bool = False,
     """
     from mcap_ros2.writer import Writer
 
-    from .. import __version__
-    from ..simulation import TOPICS
+    from cubli_sysid import __version__
+    from cubli_sysid.edge.simulation import TOPICS
 
     res = sim_result
     settings = res.settings

@@ -1,47 +1,15 @@
-"""Accelerometer-based tilt estimation with six IMUs (paper section V, after Trimpe & D'Andrea).
-
-For a rigid body turning about a fixed point O (the pivot), an accelerometer at the known
-position ``p_i`` (in {B}, from O) measures the specific force, in {B}::
-
-    m_i = B_I R (I p_i'' - I g) = -g + (d omega x + omega x omega x) p_i = Q [1; p_i]
-
-with ``g = B_I R I g`` the gravity in {B} (paper eq. 15) and ``Q = [-g, Rtilde]``,
-``Rtilde = B_I R I_B R'' = [d omega x] + [omega x]^2`` (eqs. 31-34). Sign note: a real
-accelerometer at rest reads +g0 *upwards* (specific force); the paper writes (31) with
-the opposite sign of ``g``. With that convention ``Q``'s first column is ``-g``.
-
-All six measurements give ``M = Q P`` (eq. 34), ``P = [1 ... 1; p_1 ... p_6]`` (4 x 6).
-The least-squares estimate (eq. 35) is ``Q_hat = M X_hat`` with
-``X_hat = P' (P P')^-1`` (6 x 4), computed once from the positions, and the gravity
-estimate (eq. 36) is ``g_hat = -M X_hat[:, 0]``: exact for noise-free data whatever the
-rotation, angular velocity and angular acceleration. With independent noise of standard
-deviation sigma on each accelerometer axis, each component of ``g_hat`` has standard
-deviation ``sigma |X_hat[:, 0]| = sigma sqrt([(P P')^-1]_00)`` (:attr:`TiltEstimator.noise_gain`).
-
-Fusion (the paper only says "fused with the rate gyros"): a complementary filter on the
-gravity direction. The gyros (averaged over the six IMUs, in {B}) propagate the previous
-estimate with ``d g / dt = g x omega`` (exact rotation over one sample), the accelerometer
-estimate corrects it::
-
-    g_k = normalize((1 - kappa) exp(-[omega_k x] T) g_{k-1} + kappa g_hat_k) * g0,
-    kappa = T / (tau_c + T)
-
-``tau_c`` [s] is the crossover time constant: below ``1/(2 pi tau_c)`` Hz the
-accelerometers dominate (no drift), above it the gyros (low noise). A constant gyro
-bias ``b`` leaves a tilt error of about ``tau_c |b|``.
-"""
+"""IMU layout and the accelerometer tilt estimator of the corner Cubli."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from .errors import CubliError
-from .model3d import euler_to_rotation, skew
+from cubli_sysid.corner.rotations import euler_to_rotation, skew
+from cubli_sysid.errors import CubliError
 
 
 def _default_positions() -> np.ndarray:
@@ -118,24 +86,6 @@ def imu_layout_from_mapping(table: Mapping, origin: str = "imu") -> ImuLayout:
         return ImuLayout(P, euler_to_rotation(E))
     except CubliError as exc:
         raise CubliError(f"{origin}: {exc}") from None
-
-
-def read_imu_layout(path: str | Path) -> ImuLayout:
-    """Read the ``[imu]`` table of a 3D parameter file (default layout if absent)."""
-    from .io.files import load_toml
-
-    p = Path(path)
-    doc = load_toml(p, "parameter file")
-    if "imu" not in doc:
-        return ImuLayout()
-    return imu_layout_from_mapping(doc["imu"], origin=f"{p}: [imu]")
-
-
-def load_nominal_layout() -> ImuLayout:
-    """The IMU layout of the shipped ``cubli-3d-nominal.toml``."""
-    from .model3d import nominal3d_path
-
-    return read_imu_layout(nominal3d_path())
 
 
 # --------------------------------------------------------------------------- estimator

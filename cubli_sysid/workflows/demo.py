@@ -1,11 +1,4 @@
-"""The end-to-end demo: design -> simulate (HDF5 and MCAP) -> estimate -> fit -> report.
-
-The simulator stands in for the hardware: it balances a "true" plant that is off the
-nominal parameters (``data/params/cubli-edge-demo-truth.toml``: heavier housing, stiffer
-wheel friction, wheel Coulomb friction) under the LQR designed from the nominal ones, as a
-real Cubli would be. The demo then identifies that plant from the logged ROS 2 MCAP file
-and compares the estimates with the truth.
-"""
+"""``cubli-sysid demo``: the whole workflow on the simulator."""
 
 from __future__ import annotations
 
@@ -17,17 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CubliError, CubliWarning
-from .io.files import check_output_path, data_path
-from .models import EdgeParams
+from cubli_sysid.edge.params import EdgeParams
+from cubli_sysid.errors import CubliError, CubliWarning
+from cubli_sysid.io.files import check_output_path, data_path
 
 #: The demo's true plant.
 TRUTH_FILE = ("params", "cubli-edge-demo-truth.toml")
+
 
 #: Steps of the demo, in order (for progress display).
 STEPS: tuple[str, ...] = (
     "design", "simulate", "write logs", "estimate", "fit", "report",
 )
+
 
 #: Files the demo writes into its output directory.
 FILES: dict[str, str] = {
@@ -94,7 +89,7 @@ class DemoResult:
 
 def demo_truth() -> EdgeParams:
     """The true plant of the demo (shipped parameter file)."""
-    from .models import read_params
+    from cubli_sysid.io.params import read_params
 
     return read_params(data_path(*TRUTH_FILE))
 
@@ -130,13 +125,14 @@ def run_demo(
     -------
     DemoResult
     """
-    from .excitation import design_multisine
-    from .fit import run_fit
-    from .frf import estimate_frf, estimate_logs, frf_summary
-    from .io.hdf5 import write_design, write_experiment
-    from .io.mcap_ros2 import write_ros2_mcap
-    from .report import write_report
-    from .simulation import SimSettings, simulate_edge
+    from cubli_sysid.edge.simulation import SimSettings, simulate_edge
+    from cubli_sysid.excitation.design import design_multisine
+    from cubli_sysid.frf.estimator import estimate_frf, frf_summary
+    from cubli_sysid.io.hdf5 import write_design, write_experiment
+    from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
+    from cubli_sysid.workflows.estimate import estimate_logs
+    from cubli_sysid.workflows.fit import run_fit
+    from cubli_sysid.workflows.report import write_report
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():

@@ -1,71 +1,56 @@
-"""Closed-loop simulator of the Cubli balancing on an edge, logging like the real robot.
-
-The plant is the nonlinear edge model of :func:`cubli_sysid.models.rhs` (``sin theta_h``,
-wheel viscous and Coulomb friction) with the *true* parameters; it is integrated between
-the sample instants by the classical fourth-order Runge-Kutta method with a fixed number
-of sub-steps per sample (the input is piecewise constant, and every sub-step boundary
-falls on an input switch, so the method keeps its full order). A discrete controller
-runs at ``fs`` (paper Fig. 7)::
-
-    y_k = x(t_k) + n_o[k]                   measured outputs (noise, optional quantisation)
-    u_k = sat(r_k - K y_k, i_max)           logged current command [A]
-    i(t) = u_k + n_i[k]                     applied current over [t_k, t_k+1), delayed by tau
-
-``K`` is the nominal LQR of :func:`cubli_sysid.models.lqr_edge` designed from the
-*controller* parameters, so plant/controller mismatch can be simulated. Every realization
-is an independent run from rest near upright: an idle lead-in (``r = 0``, balancing), the
-design's transient periods, its ``P`` periods, and an idle tail. All realizations run at
-once (vectorised over realizations); the only Python loop is over samples.
-
-Noise defaults and their sources are documented in ``docs/simulator.md``. All random
-choices come from ``numpy.random.default_rng`` streams spawned from one seed.
-"""
+"""Closed-loop simulation of the Cubli balancing on an edge (arrays in, arrays out)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import CubliError
-from .excitation import Design
-from .models import (
-    NOMINAL,
-    EdgeParams,
-    closed_loop_spectral_radius,
-    linearize,
-    lqr_edge,
-    split_delay,
-)
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .io.hdf5 import Experiment
+from cubli_sysid.edge.control import lqr_edge
+from cubli_sysid.edge.model import closed_loop_spectral_radius, linearize, split_delay
+from cubli_sysid.edge.params import NOMINAL, EdgeParams
+from cubli_sysid.errors import CubliError
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.experiment import Experiment
 
 #: Default wheel Coulomb friction torque [N m] (24 mA of motor current; with the default
 #: noise the nonlinear variance of G2 shows about 5 dB above the noise at low lines, as in
 #: paper Fig. 8; see docs/simulator.md).
 DEFAULT_COULOMB = 6.0e-4
+
+
 #: Default speed over which the Coulomb friction is smoothed, ``C_c tanh(omega_w / eps)``
 #: [rad/s].
 DEFAULT_FRICTION_EPS = 0.5
+
+
 #: Default std of the process noise on the applied current [A].
 DEFAULT_INPUT_NOISE = 0.02
+
+
 #: Default std of the gyro (housing rate) noise [rad/s].
 DEFAULT_GYRO_NOISE = 1.0e-3
+
+
 #: Default std of the tilt estimate noise [rad].
 DEFAULT_TILT_NOISE = 2.0e-4
+
+
 #: Default std of the wheel speed estimate noise [rad/s].
 DEFAULT_WHEEL_NOISE = 0.05
+
+
 #: Default absolute start time of a simulated log [ns since the Unix epoch]
 #: (2026-01-01T00:00:00Z; fixed, so that the same seed gives the same bytes).
 DEFAULT_START_TIME_NS = 1_767_225_600 * 10**9
 
+
 #: Signals of a simulated log, in the order they are stored.
 SIGNALS: tuple[str, ...] = ("r", "u", "theta_h", "omega_h", "omega_w")
+
+
 #: Topics of the ROS 2 log, in the order of :attr:`SimResult.receive_delay_ns`'s last axis.
 TOPICS: tuple[str, ...] = ("/cubli/imu", "/cubli/wheel", "/cubli/tilt", "/cubli/excitation")
 
@@ -517,8 +502,8 @@ def simulate_edge(
         The Cubli falls (``|theta_h| > settings.fall_limit``): the message names the
         realization and the time.
     """
-    from . import __version__
-    from .io.hdf5 import SIGNAL_UNITS, Experiment
+    from cubli_sysid import __version__
+    from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
 
     settings = SimSettings() if settings is None else settings
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -679,101 +664,3 @@ def _check_fall(theta: np.ndarray, X_next: np.ndarray, first: int, lead: int, fs
            "it fell before any excitation: check the plant and controller parameters, the "
            "current limit and the initial tilt")
     )
-
-
-# --------------------------------------------------------------------------- files
-
-
-def output_format(path: str | Path) -> str:
-    """``"hdf5"`` or ``"mcap"`` from an output file name (anything else: CubliError)."""
-    suffix = Path(path).suffix.lower()
-    if suffix in (".h5", ".hdf5"):
-        return "hdf5"
-    if suffix == ".mcap":
-        return "mcap"
-    raise CubliError(
-        f"output {path}: unknown format {suffix or '(no extension)'!r}; "
-        "use .h5 / .hdf5 (experiment HDF5) or .mcap (ROS 2 log)"
-    )
-
-
-def write_sim_result(path: str | Path, result: SimResult, force: bool = False,
-                     inputs: tuple = ()) -> Path:
-    """Write a simulation as experiment HDF5 or ROS 2 MCAP, by the file extension."""
-    fmt = output_format(path)
-    if fmt == "hdf5":
-        from .io.hdf5 import write_experiment
-
-        return write_experiment(path, result.experiment, force=force, inputs=inputs)
-    from .io.mcap_ros2 import write_ros2_mcap
-
-    return write_ros2_mcap(path, result, force=force, inputs=inputs)
-
-
-def simulate_files(
-    design_path: str | Path,
-    output: str | Path,
-    params_path: str | Path | None = None,
-    controller_params_path: str | Path | None = None,
-    seed: int = 0,
-    coulomb: float | None = None,
-    input_noise: float | None = None,
-    gyro_noise: float | None = None,
-    tilt_noise: float | None = None,
-    wheel_noise: float | None = None,
-    quantization: float | None = None,
-    delay: float | None = None,
-    no_noise: bool = False,
-    no_friction: bool = False,
-    force: bool = False,
-) -> SimResult:
-    """``cubli-sysid simulate``: read the design (and parameter files), simulate, write.
-
-    Options left at ``None`` take the defaults of :class:`SimSettings`, except the
-    Coulomb friction, which is the parameter file's ``C_c`` when its ``[parameters]``
-    table has that key (0 included, as a fitted file has), and the delay, which is the
-    parameter file's ``tau``. ``no_noise``
-    zeroes every noise and the initial tilt; ``no_friction`` the Coulomb friction.
-    The output must not exist (unless ``force``) and must not be an input; it is
-    checked before the simulation runs.
-    """
-    from .io.files import check_output_path, load_toml
-    from .io.hdf5 import read_design
-    from .models import read_params
-
-    output_format(output)
-    inputs = [p for p in (design_path, params_path, controller_params_path) if p is not None]
-    check_output_path(output, force=force, inputs=inputs)
-    if no_noise:
-        for name, v in (("--input-noise", input_noise), ("--gyro-noise", gyro_noise),
-                        ("--tilt-noise", tilt_noise), ("--wheel-noise", wheel_noise)):
-            if v:
-                raise CubliError(f"{name} contradicts --no-noise")
-    if no_friction and coulomb:
-        raise CubliError("--coulomb contradicts --no-friction")
-    design = read_design(design_path)
-    params = read_params(params_path) if params_path is not None else NOMINAL
-    ctrl = read_params(controller_params_path) if controller_params_path is not None else NOMINAL
-    changes: dict = {}
-    for name, v in (("input_noise", input_noise), ("gyro_noise", gyro_noise),
-                    ("tilt_noise", tilt_noise), ("wheel_noise", wheel_noise),
-                    ("quantization", quantization), ("delay", delay)):
-        if v is not None:
-            changes[name] = v
-    if no_friction:
-        changes["coulomb"] = 0.0
-    elif coulomb is not None:
-        changes["coulomb"] = coulomb
-    elif params_path is not None and "C_c" in (
-            load_toml(params_path, "parameter file").get("parameters") or {}):
-        changes["coulomb"] = None  # the file's C_c, 0 included (e.g. a fitted plant)
-    try:
-        settings = dataclasses.replace(SimSettings(), **changes)
-    except CubliError as exc:
-        raise CubliError(str(exc).replace("simulation setting ", "--").replace("_", "-")) \
-            from None
-    if no_noise:
-        settings = settings.without_noise()
-    result = simulate_edge(design, params, ctrl, settings, seed)
-    write_sim_result(output, result, force=force, inputs=inputs)
-    return result

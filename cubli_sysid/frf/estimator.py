@@ -1,93 +1,15 @@
-"""Nonparametric FRF with noise and total (co)variances (paper eqs. 26-30).
-
-This module holds the :class:`FRFData` container and the estimator
-:func:`estimate_frf`; :func:`estimate_logs` goes from log files to an FRF file.
-"""
+"""Nonparametric FRF with noise and total (co)variances (paper eqs. 26-30)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import replace
 
 import numpy as np
 
-from .errors import CubliError
-from .excitation import Design
-
-#: Default outputs of an edge experiment.
-OUTPUTS_DEFAULT = ("theta_h", "omega_h", "omega_w")
-
-
-@dataclass(frozen=True)
-class DetectionData:
-    """Levels at the unexcited detection lines (random-odd / odd multisine analysis).
-
-    Attributes
-    ----------
-    lines : ndarray of int, shape (D,)
-        Detection DFT bins (unexcited bins inside the band).
-    f : ndarray, shape (D,)
-        Their frequencies [Hz].
-    signals : tuple of str
-        Row names: the input first, then the outputs.
-    power : ndarray, shape (nz, D)
-        ``mean_r |X^[r](k)|^2`` with ``X^[r] = mean_p X^[r,p]`` (period-mean spectrum,
-        amplitude scaling of :func:`period_spectra`) [signal unit^2].
-    noise : ndarray, shape (nz, D)
-        Noise variance of that period mean, ``mean_r sum_p |X^[r,p] - X^[r]|^2 /
-        (P (P-1))`` [signal unit^2]. With noise only, ``E power = E noise``.
-    """
-
-    lines: np.ndarray
-    f: np.ndarray
-    signals: tuple[str, ...]
-    power: np.ndarray
-    noise: np.ndarray
-
-    @property
-    def odd(self) -> np.ndarray:
-        """Mask of odd detection bins (odd left-out lines: odd nonlinearities), shape (D,)."""
-        return np.asarray(self.lines) % 2 == 1
-
-    @property
-    def even(self) -> np.ndarray:
-        """Mask of even detection bins (even nonlinearities), shape (D,)."""
-        return ~self.odd
-
-    @property
-    def ratio_db(self) -> np.ndarray:
-        """``10 log10(power / noise)`` [dB], shape (nz, D); about 0 dB without distortion."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return 10 * np.log10(self.power / self.noise)
-
-    def signal_index(self, name: str) -> int:
-        """Row of signal ``name`` (raises CubliError listing the signals)."""
-        try:
-            return self.signals.index(name)
-        except ValueError:
-            raise CubliError(f"signal {name!r} not in the detection data; it has "
-                             f"{', '.join(self.signals)}") from None
-
-    def summary(self) -> dict:
-        """Per signal: median ratio [dB] at odd and even detection lines and line counts.
-
-        Returns
-        -------
-        dict
-            ``{name: {"odd_db": float|None, "even_db": float|None, "odd_lines": int,
-            "even_lines": int}}`` (None when there is no line of that kind).
-        """
-        r = self.ratio_db
-        odd, even = self.odd, self.even
-        res = {}
-        for i, name in enumerate(self.signals):
-            res[name] = {
-                "odd_db": float(np.nanmedian(r[i, odd])) if odd.any() else None,
-                "even_db": float(np.nanmedian(r[i, even])) if even.any() else None,
-                "odd_lines": int(odd.sum()), "even_lines": int(even.sum()),
-            }
-        return res
+from cubli_sysid.errors import CubliError
+from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.frf.data import OUTPUTS_DEFAULT, DetectionData, FRFData
 
 
 def detection_from_spectra(X: np.ndarray, fs: float, N: int, lines: np.ndarray,
@@ -123,87 +45,6 @@ def detection_from_spectra(X: np.ndarray, fs: float, N: int, lines: np.ndarray,
     lines = np.asarray(lines, dtype=np.int64)
     return DetectionData(lines=lines, f=lines * (fs / N), signals=tuple(signals),
                          power=power, noise=noise)
-
-
-@dataclass(frozen=True)
-class FRFData:
-    """An estimated FRF ``u -> outputs`` with its uncertainty (``/frf``, docs/frf-file.md).
-
-    Attributes
-    ----------
-    fs : float
-        Sample rate [Hz].
-    samples_per_period : int
-        N.
-    realizations : int
-        R used.
-    periods : int
-        P used per realization.
-    outputs : tuple of str
-        Output names, in row order.
-    lines : ndarray of int, shape (F,)
-        DFT bins.
-    f : ndarray, shape (F,)
-        Frequencies [Hz].
-    G : ndarray, shape (ny, F), complex
-        FRF ``Y_R / U_R``.
-    var_total, var_noise : ndarray, shape (ny, F)
-        Total (noise + stochastic nonlinear distortion) and noise variance of G.
-    cov_total, cov_noise : ndarray, shape (F, ny, ny), complex
-        Full covariance matrices of the G column at each line.
-    U_R : ndarray, shape (F,), complex
-        Reference-aligned mean input spectrum.
-    Y_R : ndarray, shape (ny, F), complex
-        Reference-aligned mean output spectra.
-    G_realizations : ndarray, shape (R, ny, F), complex, optional
-        The FRF of each realization.
-    input : str
-        Name of the input signal.
-    quality : dict
-        Data-quality facts (realization starts, dropped samples, warnings...).
-    detection : DetectionData, optional
-        Power and noise at the design's unexcited detection lines (only when the design
-        has detection lines); see :func:`detection_from_spectra`.
-    """
-
-    fs: float
-    samples_per_period: int
-    realizations: int
-    periods: int
-    outputs: tuple[str, ...]
-    lines: np.ndarray
-    f: np.ndarray
-    G: np.ndarray
-    var_total: np.ndarray
-    var_noise: np.ndarray
-    cov_total: np.ndarray
-    cov_noise: np.ndarray
-    U_R: np.ndarray
-    Y_R: np.ndarray
-    G_realizations: np.ndarray | None = None
-    input: str = "u"
-    quality: dict = field(default_factory=dict)
-    detection: DetectionData | None = None
-
-    @property
-    def var_nonlinear(self) -> np.ndarray:
-        """Stochastic nonlinear distortion variance ``var_total - var_noise`` (may be < 0)."""
-        return self.var_total - self.var_noise
-
-    @property
-    def snr_db(self) -> np.ndarray:
-        """Per-line SNR ``10 log10(|G|^2 / var_total)`` [dB], shape (ny, F)."""
-        with np.errstate(divide="ignore"):
-            return 10 * np.log10(np.abs(self.G) ** 2 / self.var_total)
-
-    def output_index(self, name: str) -> int:
-        """Row of output ``name`` (raises CubliError listing the outputs)."""
-        try:
-            return self.outputs.index(name)
-        except ValueError:
-            raise CubliError(
-                f"output {name!r} not in the FRF; it has {', '.join(self.outputs)}"
-            ) from None
 
 
 # --------------------------------------------------------------------------- estimator
@@ -509,63 +350,3 @@ def frf_summary(frf: FRFData) -> dict:
                 outs[name]["detection_even_db"] = ds[name]["even_db"]
         res["detection"] = ds
     return res
-
-
-def estimate_logs(
-    paths: Sequence[str | Path] | str | Path,
-    output: str | Path | None = None,
-    design: Design | str | Path | None = None,
-    channels: str | Path | None = None,
-    input: str = "u",
-    outputs: Sequence[str] | None = None,
-    reference: str = "r",
-    max_dropped: int = 0,
-    force: bool = False,
-) -> FRFData:
-    """Logs -> FRF (and FRF file): :func:`cubli_sysid.io.ingest.load_experiment` then
-    :func:`estimate_frf`, then :func:`cubli_sysid.io.hdf5.write_frf` if ``output`` is given.
-
-    The output is checked before any work (it must not exist without ``force`` and may not
-    be one of the logs, and must end in .h5 or .hdf5: an FRF file is HDF5). The returned
-    FRF's ``quality`` holds the ingest facts and the
-    :func:`frf_summary`.
-    """
-    from .io.files import check_output_path, require_suffix
-    from .io.hdf5 import write_frf
-    from .io.ingest import experiment_stream, load_experiment
-
-    plist = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
-    inputs = plist + [Path(x) for x in (design, channels) if isinstance(x, (str, Path))]
-    if output is not None:
-        require_suffix(output, (".h5", ".hdf5"), "an FRF file")
-        check_output_path(output, force=force, inputs=inputs)
-    outs = tuple(outputs) if outputs is not None else OUTPUTS_DEFAULT
-    frf = None
-    if channels is None:
-        # experiment HDF5 logs: streamed realization by realization, signal by signal
-        with experiment_stream(plist, design=design, input=input, outputs=outs,
-                               reference=reference) as st:
-            if st is not None:
-                Z = []
-                Xd: list = []
-                for i, rz, Rk in st.realizations():
-                    Z.append(realization_spectra(st.design, rz, (input, *outs), reference, i,
-                                                 reference_spectrum=Rk, detection_out=Xd))
-                    st.record_spectra(i, Z[-1])
-                quality = st.quality()
-                quality["max_dropped"] = int(max_dropped)
-                dsg = st.design
-                frf = frf_from_spectra(np.stack(Z), dsg.fs, dsg.samples_per_period,
-                                       dsg.lines, outs, input=input, quality=quality)
-                frf = _with_detection(frf, dsg, Xd, (input, *outs))
-    if frf is None:
-        exp = load_experiment(plist, design=design, channels=channels, input=input,
-                              outputs=outs, reference=reference, max_dropped=max_dropped)
-        quality = dict(exp.metadata.get("quality", {}))
-        frf = estimate_frf(exp.design, exp.realizations, outputs=outs, input=input,
-                           reference=reference, quality=quality)
-        dsg = exp.design
-    frf.quality["summary"] = frf_summary(frf)
-    if output is not None:
-        write_frf(output, frf, force=force, design=dsg, inputs=inputs)
-    return frf

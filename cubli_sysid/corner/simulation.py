@@ -1,0 +1,350 @@
+"""Closed-loop simulation of the 3D Cubli balancing on its corner."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cubli_sysid.corner.control import lqr_corner
+from cubli_sysid.corner.design import CornerDesign
+from cubli_sysid.corner.model import (
+    _Scalar,
+    accelerations,
+    corner_equilibrium,
+    rk4_step_fast,
+    state_from_euler,
+)
+from cubli_sysid.corner.params import NOMINAL3D, CornerParams
+from cubli_sysid.corner.rotations import quat_to_euler, quat_to_rotation
+from cubli_sysid.corner.tilt import (
+    ComplementaryFilter,
+    ImuLayout,
+    TiltEstimator,
+    simulate_accelerometers,
+    simulate_gyros,
+    tilt_from_gravity,
+)
+from cubli_sysid.errors import CubliError
+from cubli_sysid.excitation.multisine import Design
+
+#: Logged signals of a corner experiment and their units.
+CORNER_SIGNAL_UNITS: dict[str, str] = {
+    "t": "s",
+    **{f"r{i}": "A" for i in (1, 2, 3)},
+    **{f"u{i}": "A" for i in (1, 2, 3)},
+    "beta": "rad",
+    "gamma": "rad",
+    **{f"omega_h{i}": "rad/s" for i in (1, 2, 3)},
+    **{f"omega_w{i}": "rad/s" for i in (1, 2, 3)},
+}
+
+
+#: True-state signals (group ``truth``) and their units.
+TRUTH_UNITS: dict[str, str] = {
+    "alpha": "rad",
+    "beta": "rad",
+    "gamma": "rad",
+    **{f"omega_h{i}": "rad/s" for i in (1, 2, 3)},
+    **{f"omega_w{i}": "rad/s" for i in (1, 2, 3)},
+}
+
+
+# --------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class CornerSettings:
+    """Settings of :func:`simulate_corner` (SI units).
+
+    Attributes
+    ----------
+    fs : float
+        Controller / logging rate [Hz] (a design's fs overrides it).
+    duration : float
+        Logged time without a design [s].
+    lead_in : float
+        Simulated but unlogged time before the first logged sample [s].
+    substeps : int
+        RK4 steps per sample.
+    initial_offset_deg : (float, float)
+        Initial pitch and roll offsets from the plant's corner equilibrium [deg].
+    initial_omega_w : (float, float, float)
+        Initial wheel rates [rad/s].
+    acc_noise : float
+        Accelerometer white noise, each axis [m/s^2].
+    acc_bias : (float, float, float)
+        Bias common to all accelerometers, in {B} [m/s^2] (a tilt-measurement bias).
+    gyro_noise : float
+        Gyro white noise, each axis [rad/s].
+    gyro_bias : (float, float, float)
+        Gyro bias common to all gyros, in {B} [rad/s].
+    wheel_noise : float
+        Wheel-rate measurement noise [rad/s].
+    input_noise : float
+        White noise on the current the motors deliver [A] (process noise).
+    tau_c : float
+        Complementary-filter time constant [s].
+    integrator : bool
+        Corner LQR with wheel-angle integrators.
+    fall_angle_deg : float
+        Tilt from upright at which the Cubli is considered fallen [deg] (the simulation
+        stops with a CubliError).
+    log_imu : bool
+        Also keep the raw IMU readings.
+    """
+
+    fs: float = 50.0
+    duration: float = 10.0
+    lead_in: float = 0.0
+    substeps: int = 4
+    initial_offset_deg: tuple[float, float] = (0.0, 0.0)
+    initial_omega_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_noise: float = 0.03
+    acc_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_noise: float = 1e-3
+    gyro_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wheel_noise: float = 5e-3
+    input_noise: float = 0.0
+    tau_c: float = 0.5
+    integrator: bool = False
+    fall_angle_deg: float = 30.0
+    log_imu: bool = False
+
+    def __post_init__(self) -> None:
+        def pos(name: str, allow_zero: bool = False) -> None:
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and math.isfinite(v) and (
+                v >= 0 if allow_zero else v > 0)
+            if not ok:
+                raise CubliError(f"corner settings: {name} must be {'>=' if allow_zero else '>'}"
+                                 f" 0, got {v!r}")
+
+        for n in ("fs", "duration", "tau_c", "fall_angle_deg"):
+            pos(n, allow_zero=(n == "tau_c"))
+        for n in ("lead_in", "acc_noise", "gyro_noise", "wheel_noise", "input_noise"):
+            pos(n, allow_zero=True)
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise CubliError(f"corner settings: substeps must be an integer >= 1, "
+                             f"got {self.substeps!r}")
+        for n, size in (("initial_offset_deg", 2), ("initial_omega_w", 3), ("acc_bias", 3),
+                        ("gyro_bias", 3)):
+            v = np.asarray(getattr(self, n), dtype=float)
+            if v.shape != (size,) or not np.all(np.isfinite(v)):
+                raise CubliError(f"corner settings: {n} must be {size} finite numbers")
+            object.__setattr__(self, n, tuple(float(a) for a in v))
+
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclass(frozen=True, eq=False)
+class CornerResult:
+    """Output of :func:`simulate_corner`.
+
+    Attributes
+    ----------
+    fs : float
+        Sample rate [Hz].
+    design : CornerDesign or None
+    realizations : list of dict
+        Logged signals of each segment (names of :data:`CORNER_SIGNAL_UNITS`), 1-D arrays.
+    truth : list of dict
+        True plant states of each segment (names of :data:`TRUTH_UNITS`).
+    imu : list of dict or None
+        ``{"acc": (n, 6, 3), "gyro": (n, 6, 3)}`` raw readings per segment.
+    info : list of dict
+        Per segment: realization, experiment, start_sample, start_time [s].
+    layout : ImuLayout
+    metadata : dict
+        JSON-serialisable: settings, plant and controller parameters, seed, gains,
+        equilibrium, maximum tilt, saturation fraction.
+    """
+
+    fs: float
+    design: CornerDesign | None
+    realizations: list[dict[str, np.ndarray]]
+    truth: list[dict[str, np.ndarray]]
+    imu: list[dict[str, np.ndarray]] | None
+    info: list[dict]
+    layout: ImuLayout
+    metadata: dict
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def simulate_corner(
+    params: CornerParams = NOMINAL3D,
+    design: CornerDesign | Design | None = None,
+    settings: CornerSettings = CornerSettings(),
+    seed: int = 0,
+    controller_params: CornerParams | None = None,
+    layout: ImuLayout | None = None,
+) -> CornerResult:
+    """Simulate corner balancing (see the module docstring for what is modelled).
+
+    Parameters
+    ----------
+    params : CornerParams
+        The plant.
+    design : CornerDesign or Design, optional
+        Excitation; a single-input :class:`~cubli_sysid.excitation.Design` is turned
+        into a :class:`CornerDesign` with :meth:`CornerDesign.from_design`. Without one
+        the Cubli balances unexcited for ``settings.duration``.
+    settings : CornerSettings
+    seed : int
+        Seed of all sensor and input noise (``numpy.random.default_rng(seed)``).
+    controller_params : CornerParams, optional
+        Model the LQR is designed on (default: the plant's).
+    layout : ImuLayout, optional
+        IMU positions and mounting (default: face centres).
+
+    Returns
+    -------
+    CornerResult
+
+    Raises
+    ------
+    CubliError
+        If the Cubli falls (tilt beyond ``settings.fall_angle_deg``).
+    """
+    if isinstance(design, Design):
+        design = CornerDesign.from_design(design)
+    layout = ImuLayout() if layout is None else layout
+    cparams = params if controller_params is None else controller_params
+    fs = design.fs if design is not None else settings.fs
+    T = 1.0 / fs
+    n_lead = int(round(settings.lead_in * fs))
+    if design is None:
+        seg_len = [int(round(settings.duration * fs))]
+        seg_id = [(0, 0)]
+        r_all = np.zeros((seg_len[0], 3))
+    else:
+        seg_len = [design.samples_per_experiment] * (3 * design.realizations)
+        seg_id = [(r, e) for r in range(design.realizations) for e in range(3)]
+        per = design.r()  # (R, 3, 3, N)
+        reps = design.periods + design.transient_periods
+        r_all = np.concatenate(
+            [np.tile(per[r, e], (1, reps)).T for r, e in seg_id], axis=0)
+    n_log = int(sum(seg_len))
+    n = n_lead + n_log
+    if n_log < 1:
+        raise CubliError("corner simulation: nothing to log (duration * fs < 1)")
+    r_all = np.vstack([np.zeros((n_lead, 3)), r_all])
+
+    ctrl = lqr_corner(cparams, fs, integrator=settings.integrator)
+    est = TiltEstimator.from_layout(layout)
+    filt = ComplementaryFilter(T, settings.tau_c, params.g0)
+    rng = np.random.default_rng(seed)
+    n_imu = layout.n
+    noise_acc = rng.standard_normal((n, n_imu, 3)) * settings.acc_noise
+    noise_gyro = rng.standard_normal((n, n_imu, 3)) * settings.gyro_noise
+    noise_ww = rng.standard_normal((n, 3)) * settings.wheel_noise
+    noise_u = rng.standard_normal((n, 3)) * settings.input_noise
+    acc_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.acc_bias))
+    gyro_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.gyro_bias))
+
+    phi_eq = corner_equilibrium(params)
+    phi_init = phi_eq + np.radians([0.0, *settings.initial_offset_deg])
+    x = state_from_euler(phi_init, omega_w=settings.initial_omega_w)
+    up = params.c / np.linalg.norm(params.c)  # centre-of-mass direction: "up" at rest
+    cos_fall = math.cos(math.radians(settings.fall_angle_deg))
+
+    log = {k: np.empty((n, 3)) for k in ("u", "omega_h", "omega_w")}
+    log_tilt = np.empty((n, 2))
+    true_x = np.empty((n, 10))
+    imu_acc = np.empty((n, n_imu, 3)) if settings.log_imu else None
+    imu_gyro = np.empty((n, n_imu, 3)) if settings.log_imu else None
+    u_applied = np.zeros(3)
+    xi = np.zeros(3)
+    w_prev = None
+    max_tilt = 0.0
+    n_sat = 0
+    phi0_c = ctrl.phi0
+    fast = _Scalar(params)
+    for k in range(n):  # closed loop: sequential by nature
+        R = quat_to_rotation(x[:4])
+        wh, ww = x[4:7], x[7:10]
+        g_b = -params.g0 * R[2, :]
+        cos_tilt = float(R[2, :] @ up)  # vertical . centre-of-mass direction
+        tilt = math.degrees(math.acos(min(1.0, max(-1.0, cos_tilt))))
+        max_tilt = max(max_tilt, tilt)
+        if cos_tilt < cos_fall:
+            raise CubliError(
+                f"corner simulation: the Cubli fell (tilt {tilt:.1f} deg at t = {k * T:.2f} s); "
+                "reduce the excitation amplitude or the initial offset"
+            )
+        dwh, _ = accelerations(g_b, wh, ww, u_applied, params)
+        acc = simulate_accelerometers(R, wh, dwh, layout, params.g0) + acc_bias_s + noise_acc[k]
+        gyro = simulate_gyros(wh, layout) + gyro_bias_s + noise_gyro[k]
+        ww_m = ww + noise_ww[k]
+        w_m = est.average_gyros(gyro)
+        g_acc = est.gravity(acc)
+        w_prop = w_m if w_prev is None else 0.5 * (w_m + w_prev)
+        g_f = filt.update(g_acc, w_prop)
+        w_prev = w_m
+        bg = tilt_from_gravity(g_f)
+        xh = np.concatenate([_wrap(bg - phi0_c[1:]), w_m, ww_m])
+        u = ctrl.control(xh, xi, r_all[k])
+        u_sat = np.clip(u, -params.i_max, params.i_max)
+        n_sat += int(np.any(u_sat != u))
+        xi = xi + T * ww_m
+        log["u"][k], log["omega_h"][k], log["omega_w"][k] = u_sat, w_m, ww_m
+        log_tilt[k] = bg
+        true_x[k] = x
+        if imu_acc is not None:
+            imu_acc[k], imu_gyro[k] = acc, gyro
+        u_applied = u_sat + noise_u[k]
+        x = rk4_step_fast(x, u_applied, params, T, settings.substeps, fast)
+
+    eul = quat_to_euler(true_x[:, :4])
+    realizations, truth, imu, info = [], [], [] if settings.log_imu else None, []
+    start = n_lead
+    t_all = np.arange(n) * T
+    for (ri, ei), L in zip(seg_id, seg_len, strict=True):
+        sl = slice(start, start + L)
+        sig: dict[str, np.ndarray] = {"t": t_all[sl].copy()}
+        if design is not None:
+            for i in range(3):
+                sig[f"r{i + 1}"] = r_all[sl, i].copy()
+        for i in range(3):
+            sig[f"u{i + 1}"] = log["u"][sl, i].copy()
+        sig["beta"], sig["gamma"] = log_tilt[sl, 0].copy(), log_tilt[sl, 1].copy()
+        for i in range(3):
+            sig[f"omega_h{i + 1}"] = log["omega_h"][sl, i].copy()
+        for i in range(3):
+            sig[f"omega_w{i + 1}"] = log["omega_w"][sl, i].copy()
+        tr = {"alpha": eul[sl, 0].copy(), "beta": eul[sl, 1].copy(), "gamma": eul[sl, 2].copy()}
+        for i in range(3):
+            tr[f"omega_h{i + 1}"] = true_x[sl, 4 + i].copy()
+        for i in range(3):
+            tr[f"omega_w{i + 1}"] = true_x[sl, 7 + i].copy()
+        realizations.append(sig)
+        truth.append(tr)
+        if imu is not None:
+            imu.append({"acc": imu_acc[sl].copy(), "gyro": imu_gyro[sl].copy()})
+        info.append({"realization": ri, "experiment": ei, "start_sample": start,
+                     "start_time": start * T})
+        start += L
+
+    metadata = {
+        "mode": "corner",
+        "seed": int(seed),
+        "settings": dataclasses.asdict(settings),
+        "params": params.as_dict(),
+        "controller_params": cparams.as_dict(),
+        "controller": {"K": ctrl.K.tolist(), "K_i": ctrl.K_i.tolist(), "fs": fs,
+                       "integrator": ctrl.integrator,
+                       "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max())},
+        "equilibrium_deg": np.degrees(phi_eq).tolist(),
+        "controller_equilibrium_deg": np.degrees(phi0_c).tolist(),
+        "max_tilt_deg": max_tilt,
+        "saturated_fraction": n_sat / n,
+        "tilt_noise_gain": est.noise_gain,
+        "samples_lead_in": n_lead,
+    }
+    return CornerResult(fs, design, realizations, truth, imu, info, layout, metadata)

@@ -1,0 +1,252 @@
+"""Placing logged messages on the sample grid (drops, duplicates, jitter)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from cubli_sysid.errors import CubliError
+from cubli_sysid.io.mcap_common import RawSignal
+
+# --------------------------------------------------------------------------- time base
+
+
+@dataclass
+class Segment:
+    """A stretch of log on one sample grid.
+
+    Attributes
+    ----------
+    signals : dict of str to ndarray
+        Equal-length arrays on the grid.
+    t0 : float
+        Time of sample 0 [s] (the log's clock).
+    source : str
+        File name(s) it came from.
+    """
+
+    signals: dict[str, np.ndarray]
+    t0: float
+    source: str
+
+    @property
+    def length(self) -> int:
+        """Samples in the segment."""
+        return len(next(iter(self.signals.values())))
+
+
+def _circ_phase(t: np.ndarray, T: float) -> float:
+    """Circular mean of ``t mod T`` (grid phase of stamped samples) [s]."""
+    z = np.mean(np.exp(2j * np.pi * t / T))
+    return float(np.angle(z) / (2 * np.pi) * T) % T
+
+
+def _headerless_phase(times: list[np.ndarray], T: float) -> float:
+    """Grid phase for receive times: the one that puts consecutive messages on consecutive
+    instants as often as possible.
+
+    For consecutive receive times ``a < b`` of one topic (each at or after its sample
+    instant, within one period), ``floor((t - phi)/T)`` steps by exactly one iff the grid
+    phase ``phi`` (mod T) lies in the arc ``(a, b]`` when ``b - a < T``, or outside the arc
+    ``(a, b - T]`` when ``T <= b - a < 2T``. The phase covered by most "good" arcs is found
+    by a sweep over the arc ends (vectorised, ``O(n log n)``); among equivalent phases the
+    one making the smallest receive delay zero is returned.
+    """
+    s_good, l_good, s_bad, l_bad = [], [], [], []
+    for t in times:
+        t = np.sort(t)
+        a, dt = t[:-1], np.diff(t)
+        m1 = dt < T
+        m2 = (dt >= T) & (dt < 2 * T)
+        s_good.append(a[m1] % T)
+        l_good.append(dt[m1])
+        s_bad.append(a[m2] % T)
+        l_bad.append(dt[m2] - T)
+    sg, lg = np.concatenate(s_good), np.concatenate(l_good)
+    sb, lb = np.concatenate(s_bad), np.concatenate(l_bad)
+
+    def cover(s0: np.ndarray, ln: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Arcs (s, s + l] on the circle [0, T) covering each x."""
+        ss, ee = np.sort(s0), np.sort(s0 + ln)
+        c = np.zeros(x.shape, dtype=np.int64)
+        for y in (x, x + T):
+            c += np.searchsorted(ss, y, side="left") - np.searchsorted(ee, y, side="left")
+        return c
+
+    ends = np.concatenate([(sg + lg) % T, (sb + lb) % T, sg, sb])
+    if ends.size == 0:
+        return float(np.concatenate(times).min() % T)
+    cand = np.unique(ends)
+    bad = (sg.size - cover(sg, lg, cand)) + cover(sb, lb, cand)
+    x = float(cand[int(np.argmin(bad))])
+    allt = np.concatenate(times)
+    e = (allt - x) - np.floor((allt - x) / T + 1e-7) * T
+    return float((x + e.min()) % T)
+
+
+def _times_since_start(phase: float, lo: int, T: float):  # noqa: ANN202
+    def t_of(idx: np.ndarray) -> list[float]:
+        return [round(float(phase + (lo + i) * T), 6) for i in idx[:10]]
+
+    return t_of
+
+
+def place_on_grid(
+    raw: Mapping[str, RawSignal],
+    fs: float,
+    max_dropped: int = 0,
+    gap: float | None = None,
+    source: str = "log",
+) -> tuple[list[Segment], dict]:
+    """Put logged samples on the ``fs`` grid, split at logging pauses, repair or refuse drops.
+
+    Parameters
+    ----------
+    raw : mapping of signal to RawSignal
+    fs : float
+        Sample rate of the design [Hz].
+    max_dropped : int
+        Bad samples (dropped, or duplicated with different values) tolerated per signal;
+        they are linearly interpolated. More raise CubliError.
+    gap : float, optional
+        A pause without any message longer than this [s] starts a new segment
+        (default 25 sample periods).
+    source : str
+        Name for messages.
+
+    Returns
+    -------
+    segments : list of Segment
+    facts : dict
+        ``dropped``/``duplicates`` (count and times per signal), ``jitter`` of headerless
+        signals [s], ``segments`` (start time and length).
+    """
+    T = 1.0 / fs
+    gap = 25 * T if gap is None else float(gap)
+    names = list(raw)
+    for s in names:
+        r = raw[s]
+        if r.values.size == 0:
+            raise CubliError(f"{source}: signal {s} (topic {r.topic}) has no samples")
+        bad = ~np.isfinite(r.values)
+        if bad.any():
+            raise CubliError(f"{source}: signal {s} (topic {r.topic}, field {r.field!r}): "
+                             f"{int(bad.sum())} NaN/inf sample(s), first at "
+                             f"{(r.t_ns[bad][0] - r.t_ns.min()) * 1e-9:.3f} s after its first "
+                             "sample")
+    for s in names:  # a log at another rate would otherwise show as drops or duplicates
+        dt = np.diff(np.unique(raw[s].t_ns)) * 1e-9
+        if dt.size >= 8:
+            med = float(np.median(dt))
+            if abs(med * fs - 1.0) > 0.02:
+                raise CubliError(
+                    f"{source}: signal {s} (topic {raw[s].topic}) is sampled every "
+                    f"{1e3 * med:.3f} ms ({1 / med:.4g} Hz) but the design's fs is {fs:g} Hz; "
+                    "wrong design file or logging rate?")
+    t_ref = min(int(raw[s].t_ns.min()) for s in names)
+    tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
+    vals, fidx = {}, {}
+    for s in names:
+        o = np.argsort(tt[s], kind="stable")
+        tt[s] = tt[s][o]
+        vals[s] = raw[s].values[o]
+        fi = raw[s].file_index
+        fidx[s] = fi[o] if fi is not None else None
+    pooled = np.sort(np.concatenate(list(tt.values())))
+    breaks = np.flatnonzero(np.diff(pooled) > gap)
+    edges = np.concatenate([[pooled[0] - 1.0], pooled[breaks] + gap / 2, [pooled[-1] + 1.0]])
+    segments: list[Segment] = []
+    facts: dict = {"dropped": {}, "duplicates": {}, "jitter": {}, "segments": [],
+                   "trimmed": {}}
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        sel = {s: (tt[s] > a) & (tt[s] <= b) for s in names}
+        if any(not m.any() for m in sel.values()):
+            missing = [s for s in names if not sel[s].any()][0]
+            facts.setdefault("skipped_segments", []).append(
+                {"t": float(a + t_ref * 1e-9), "missing": missing})
+            continue
+        ts = {s: tt[s][sel[s]] for s in names}
+        vs = {s: vals[s][sel[s]] for s in names}
+        stamped = [s for s in names if not raw[s].headerless]
+        if stamped:
+            phase = _circ_phase(np.concatenate([ts[s] for s in stamped]), T)
+        else:
+            phase = _headerless_phase([ts[s] for s in names], T)
+        n: dict[str, np.ndarray] = {}
+        for s in names:
+            if raw[s].headerless:
+                n[s] = np.floor((ts[s] - phase) / T + 1e-7).astype(np.int64)
+                delay = ts[s] - (phase + n[s] * T)
+                j = facts["jitter"].setdefault(s, {"min": np.inf, "max": -np.inf,
+                                                   "sum": 0.0, "count": 0})
+                j["min"] = min(j["min"], float(delay.min()))
+                j["max"] = max(j["max"], float(delay.max()))
+                j["sum"] += float(delay.sum())
+                j["count"] += int(delay.size)
+            else:
+                n[s] = np.round((ts[s] - phase) / T).astype(np.int64)
+        lo = max(int(n[s].min()) for s in names)
+        hi = min(int(n[s].max()) for s in names)
+        if hi - lo < 1:
+            continue
+        L = hi - lo + 1
+        seg_sig: dict[str, np.ndarray] = {}
+        for s in names:
+            keep = (n[s] >= lo) & (n[s] <= hi)
+            trimmed = int((~keep).sum())
+            if trimmed:
+                facts["trimmed"][s] = facts["trimmed"].get(s, 0) + trimmed
+            k = n[s][keep] - lo
+            v = vs[s][keep]
+            cnt = np.bincount(k, minlength=L)
+            x = np.full(L, np.nan)
+            x[k] = v  # the last of duplicates wins
+            first = np.full(L, np.nan)
+            first[k[::-1]] = v[::-1]  # the first wins
+            dup = np.flatnonzero(cnt > 1)
+            conflict = dup[first[dup] != x[dup]]
+            drop = np.flatnonzero(cnt == 0)
+            t_of = _times_since_start(phase, lo, T)
+            if dup.size:
+                d = facts["duplicates"].setdefault(s, {"count": 0, "conflicting": 0,
+                                                       "times": []})
+                d["count"] += int((cnt[dup] - 1).sum())
+                d["conflicting"] += int(conflict.size)
+                d["times"] += t_of(dup)
+            if drop.size:
+                d = facts["dropped"].setdefault(s, {"count": 0, "times": []})
+                d["count"] += int(drop.size)
+                d["times"] += t_of(drop)
+            nbad = (facts["dropped"].get(s, {}).get("count", 0)
+                    + facts["duplicates"].get(s, {}).get("conflicting", 0))
+            if nbad > max_dropped:
+                times = (facts["dropped"].get(s, {}).get("times", [])
+                         + facts["duplicates"].get(s, {}).get("times", []))
+                tl = ", ".join(f"{t:.3f}" for t in sorted(times)[:5])
+                raise CubliError(
+                    f"{source}: signal {s} (topic {raw[s].topic}): "
+                    f"{facts['dropped'].get(s, {}).get('count', 0)} dropped and "
+                    f"{facts['duplicates'].get(s, {}).get('conflicting', 0)} conflicting "
+                    f"duplicate sample(s) at t = {tl} s after the log start; the tolerance "
+                    f"is {max_dropped} "
+                    "(--max-dropped)")
+            if drop.size:
+                good = np.flatnonzero(cnt > 0)
+                x[drop] = np.interp(drop, good, x[good])
+            seg_sig[s] = x
+        t0 = float(phase + lo * T + t_ref * 1e-9)
+        seg_source = source
+        s0 = names[0]
+        if fidx[s0] is not None and raw[s0].files:
+            used = np.unique(fidx[s0][sel[s0]])
+            seg_source = ", ".join(raw[s0].files[i] for i in used)
+        segments.append(Segment(seg_sig, t0, seg_source))
+        facts["segments"].append({"t0": t0, "samples": L, "source": seg_source})
+    for _s, j in facts["jitter"].items():
+        j["mean"] = j.pop("sum") / max(j.pop("count"), 1)
+    if not segments:
+        raise CubliError(f"{source}: no stretch of log where all signals "
+                         f"({', '.join(names)}) were recorded together")
+    return segments, facts

@@ -1,0 +1,93 @@
+"""Parameter files (TOML) of the edge and corner models and the IMU layout."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from cubli_sysid.corner.params import CornerParams, params3d_from_mapping
+from cubli_sysid.corner.tilt import ImuLayout, imu_layout_from_mapping
+from cubli_sysid.edge.params import EdgeParams, format_params, params_from_mapping
+
+
+def read_params(path: str | Path) -> EdgeParams:
+    """Read and validate a parameter TOML file.
+
+    The file has a ``[parameters]`` table with any subset of the names of
+    :class:`EdgeParams` (missing ones take the nominal values), and optional
+    ``schema``, ``description`` and ``[sources]`` entries.
+
+    Raises
+    ------
+    CubliError
+        Missing or unparsable file, unknown keys, non-numeric or non-positive values.
+    """
+    from cubli_sysid.io.files import load_toml
+
+    return params_from_mapping(load_toml(path, "parameter file"), origin=str(path))
+
+
+def write_params(
+    path: str | Path,
+    params: EdgeParams,
+    description: str = "",
+    sources: Mapping[str, str] | None = None,
+    force: bool = False,
+) -> Path:
+    """Write a parameter file atomically (refuses to replace one without ``force``)."""
+    from cubli_sysid.io.files import atomic_output
+
+    with atomic_output(path, force=force) as tmp:
+        tmp.write_text(format_params(params, description, sources), encoding="utf-8")
+    return Path(path)
+
+
+def nominal_params_path() -> Path:
+    """Path of the shipped nominal parameter file."""
+    from cubli_sysid.io.files import data_path
+
+    return data_path("params", "cubli-edge-nominal.toml")
+
+
+def load_nominal() -> EdgeParams:
+    """The nominal parameters, read from the shipped file."""
+    return read_params(nominal_params_path())
+
+
+def read_params3d(path: str | Path) -> CornerParams:
+    """Read a 3D parameter TOML file (missing entries take the defaults of CornerParams)."""
+    from cubli_sysid.io.files import load_toml
+
+    p = Path(path)
+    doc = load_toml(p, "parameter file")
+    return params3d_from_mapping(doc, origin=str(p))
+
+
+def nominal3d_path() -> Path:
+    """Path of the shipped ``cubli-3d-nominal.toml``."""
+    from cubli_sysid.io.files import data_path
+
+    return data_path("params", "cubli-3d-nominal.toml")
+
+
+def load_nominal3d() -> CornerParams:
+    """The nominal 3D parameters, read from the shipped file."""
+    return read_params3d(nominal3d_path())
+
+
+def read_imu_layout(path: str | Path) -> ImuLayout:
+    """Read the ``[imu]`` table of a 3D parameter file (default layout if absent)."""
+    from cubli_sysid.io.files import load_toml
+
+    p = Path(path)
+    doc = load_toml(p, "parameter file")
+    if "imu" not in doc:
+        return ImuLayout()
+    return imu_layout_from_mapping(doc["imu"], origin=f"{p}: [imu]")
+
+
+def load_nominal_layout() -> ImuLayout:
+    """The IMU layout of the shipped ``cubli-3d-nominal.toml``."""
+    from cubli_sysid.io.params import nominal3d_path
+
+    return read_imu_layout(nominal3d_path())

@@ -1,0 +1,55 @@
+"""``cubli-sysid fit``: FRF file to fit JSON (and parameter file)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from cubli_sysid.edge.params import PARAM_INFO
+from cubli_sysid.errors import CubliError
+from cubli_sysid.fit.estimator import fit_frf
+from cubli_sysid.fit.result import FitResult
+from cubli_sysid.io.fit_json import write_fit_json
+from cubli_sysid.io.params import load_nominal, read_params, write_params
+
+
+def run_fit(
+    frf_path: str | Path,
+    out_path: str | Path,
+    params_path: str | Path | None = None,
+    params_out: str | Path | None = None,
+    force: bool = False,
+    **kwargs: Any,
+) -> FitResult:
+    """Read an FRF file, fit it (:func:`fit_frf` keyword arguments), write the fit JSON
+    and optionally the fitted parameter file. Used by ``cubli-sysid fit``."""
+    from cubli_sysid.io.files import (
+        check_input_file,
+        check_output_path,
+        require_suffix,
+        sha256_file,
+    )
+    from cubli_sysid.io.frf_file import read_frf
+
+    frf_path = check_input_file(frf_path, "FRF file")
+    inputs = [frf_path] + ([params_path] if params_path else [])
+    require_suffix(out_path, (".json",), "a fit file")
+    check_output_path(out_path, force=force, inputs=inputs)
+    if params_out is not None:
+        require_suffix(params_out, (".toml",), "a parameter file (--params-out)")
+        check_output_path(params_out, force=force, inputs=inputs)
+        if Path(params_out).resolve() == Path(out_path).resolve():
+            raise CubliError("--params-out must differ from -o/--output")
+    start = read_params(params_path) if params_path else load_nominal()
+    frf = read_frf(frf_path)
+    result = fit_frf(frf, start=start, nominal=start, frf_file=Path(frf_path).name,
+                     frf_sha256=sha256_file(frf_path), **kwargs)
+    write_fit_json(out_path, result, force=force, inputs=inputs)
+    if params_out is not None:
+        desc = (f"fitted by cubli-sysid fit from {Path(frf_path).name} "
+                f"(free: {', '.join(result.free)}; verdict: {result.verdict})")
+        sources = {n: f"fit, std {result.std[n]:.3g} {PARAM_INFO[n].unit}"
+                   for n in result.free}
+        write_params(params_out, result.params, description=desc, sources=sources,
+                            force=force)
+    return result

@@ -1,0 +1,195 @@
+"""``cubli-sysid simulate``: design file to experiment log (edge or corner)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from cubli_sysid.corner.simulation import CornerResult, CornerSettings, simulate_corner
+from cubli_sysid.edge.params import NOMINAL
+from cubli_sysid.edge.simulation import SimResult, SimSettings, simulate_edge
+from cubli_sysid.errors import CubliError
+from cubli_sysid.io.corner_log import write_corner_hdf5, write_corner_mcap
+
+# --------------------------------------------------------------------------- files
+
+
+def output_format(path: str | Path) -> str:
+    """``"hdf5"`` or ``"mcap"`` from an output file name (anything else: CubliError)."""
+    suffix = Path(path).suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        return "hdf5"
+    if suffix == ".mcap":
+        return "mcap"
+    raise CubliError(
+        f"output {path}: unknown format {suffix or '(no extension)'!r}; "
+        "use .h5 / .hdf5 (experiment HDF5) or .mcap (ROS 2 log)"
+    )
+
+
+def write_sim_result(path: str | Path, result: SimResult, force: bool = False,
+                     inputs: tuple = ()) -> Path:
+    """Write a simulation as experiment HDF5 or ROS 2 MCAP, by the file extension."""
+    fmt = output_format(path)
+    if fmt == "hdf5":
+        from cubli_sysid.io.hdf5 import write_experiment
+
+        return write_experiment(path, result.experiment, force=force, inputs=inputs)
+    from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
+
+    return write_ros2_mcap(path, result, force=force, inputs=inputs)
+
+
+def simulate_files(
+    design_path: str | Path,
+    output: str | Path,
+    params_path: str | Path | None = None,
+    controller_params_path: str | Path | None = None,
+    seed: int = 0,
+    coulomb: float | None = None,
+    input_noise: float | None = None,
+    gyro_noise: float | None = None,
+    tilt_noise: float | None = None,
+    wheel_noise: float | None = None,
+    quantization: float | None = None,
+    delay: float | None = None,
+    no_noise: bool = False,
+    no_friction: bool = False,
+    force: bool = False,
+) -> SimResult:
+    """``cubli-sysid simulate``: read the design (and parameter files), simulate, write.
+
+    Options left at ``None`` take the defaults of :class:`SimSettings`, except the
+    Coulomb friction, which is the parameter file's ``C_c`` when its ``[parameters]``
+    table has that key (0 included, as a fitted file has), and the delay, which is the
+    parameter file's ``tau``. ``no_noise``
+    zeroes every noise and the initial tilt; ``no_friction`` the Coulomb friction.
+    The output must not exist (unless ``force``) and must not be an input; it is
+    checked before the simulation runs.
+    """
+    from cubli_sysid.io.files import check_output_path, load_toml
+    from cubli_sysid.io.hdf5 import read_design
+    from cubli_sysid.io.params import read_params
+
+    output_format(output)
+    inputs = [p for p in (design_path, params_path, controller_params_path) if p is not None]
+    check_output_path(output, force=force, inputs=inputs)
+    if no_noise:
+        for name, v in (("--input-noise", input_noise), ("--gyro-noise", gyro_noise),
+                        ("--tilt-noise", tilt_noise), ("--wheel-noise", wheel_noise)):
+            if v:
+                raise CubliError(f"{name} contradicts --no-noise")
+    if no_friction and coulomb:
+        raise CubliError("--coulomb contradicts --no-friction")
+    design = read_design(design_path)
+    params = read_params(params_path) if params_path is not None else NOMINAL
+    ctrl = read_params(controller_params_path) if controller_params_path is not None else NOMINAL
+    changes: dict = {}
+    for name, v in (("input_noise", input_noise), ("gyro_noise", gyro_noise),
+                    ("tilt_noise", tilt_noise), ("wheel_noise", wheel_noise),
+                    ("quantization", quantization), ("delay", delay)):
+        if v is not None:
+            changes[name] = v
+    if no_friction:
+        changes["coulomb"] = 0.0
+    elif coulomb is not None:
+        changes["coulomb"] = coulomb
+    elif params_path is not None and "C_c" in (
+            load_toml(params_path, "parameter file").get("parameters") or {}):
+        changes["coulomb"] = None  # the file's C_c, 0 included (e.g. a fitted plant)
+    try:
+        settings = dataclasses.replace(SimSettings(), **changes)
+    except CubliError as exc:
+        raise CubliError(str(exc).replace("simulation setting ", "--").replace("_", "-")) \
+            from None
+    if no_noise:
+        settings = settings.without_noise()
+    result = simulate_edge(design, params, ctrl, settings, seed)
+    write_sim_result(output, result, force=force, inputs=inputs)
+    return result
+
+
+# --------------------------------------------------------------------------- one call for the CLI
+
+
+def run_corner_simulation(
+    output: str | Path,
+    *,
+    params_path: str | Path | None = None,
+    design_path: str | Path | None = None,
+    settings: CornerSettings = CornerSettings(),
+    seed: int = 0,
+    force: bool = False,
+    mcap_output: str | Path | None = None,
+) -> CornerResult:
+    """Read inputs, simulate corner balancing, write the HDF5 log (and optionally MCAP).
+
+    The one library call behind ``cubli-sysid simulate --mode corner``. Output paths are
+    checked before the (long) simulation starts; inputs are never overwritten.
+
+    Parameters
+    ----------
+    output : path-like
+        HDF5 file (layout of :func:`write_corner_hdf5`).
+    params_path : path-like, optional
+        3D parameter TOML (``[parameters]`` and ``[imu]`` tables); default the shipped
+        ``cubli-3d-nominal.toml``.
+    design_path : path-like, optional
+        Design HDF5 (single-input, from ``cubli-sysid design``); spread over the three
+        wheels with :meth:`CornerDesign.from_design`. Without it the Cubli balances
+        unexcited for ``settings.duration``.
+    settings : CornerSettings
+    seed : int
+    force : bool
+        Replace existing outputs.
+    mcap_output : path-like, optional
+        Also write a ROS 2 MCAP log (:func:`write_corner_mcap`).
+
+    Returns
+    -------
+    CornerResult
+    """
+    from cubli_sysid.io.files import check_output_path
+    from cubli_sysid.io.hdf5 import read_design
+    from cubli_sysid.io.params import (
+        load_nominal3d,
+        load_nominal_layout,
+        read_imu_layout,
+        read_params3d,
+    )
+
+    inputs = [p for p in (params_path, design_path) if p is not None]
+    check_output_path(output, force=force, inputs=inputs)
+    if mcap_output is not None:
+        check_output_path(mcap_output, force=force, inputs=inputs)
+        if Path(mcap_output).resolve() == Path(output).resolve():
+            raise CubliError(f"the MCAP output and the HDF5 output are the same file: {output}")
+    if params_path is None:
+        params, layout = load_nominal3d(), load_nominal_layout()
+    else:
+        params, layout = read_params3d(params_path), read_imu_layout(params_path)
+    design = read_design(design_path) if design_path is not None else None
+    res = simulate_corner(params, design, settings, seed, layout=layout)
+    write_corner_hdf5(output, res, force=force)
+    if mcap_output is not None:
+        write_corner_mcap(mcap_output, res, force=force)
+    return res
+
+
+def summary(result: CornerResult) -> dict[str, float | int | str]:
+    """A few numbers worth printing after a run (for the CLI)."""
+    md = result.metadata
+    n = sum(int(s["t"].size) for s in result.realizations)
+    u = np.concatenate([np.stack([s[f"u{i}"] for i in (1, 2, 3)]) for s in result.realizations],
+                       axis=1)
+    return {
+        "samples": n,
+        "duration_s": n / result.fs,
+        "segments": len(result.realizations),
+        "max_tilt_deg": float(md["max_tilt_deg"]),
+        "saturated_fraction": float(md["saturated_fraction"]),
+        "u_rms_A": float(np.sqrt(np.mean(u**2))),
+        "equilibrium_deg": ", ".join(f"{v:.2f}" for v in md["equilibrium_deg"]),
+    }
