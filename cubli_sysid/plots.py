@@ -223,12 +223,15 @@ def plot_frf(
     G_model: np.ndarray | None = None,
     unit: str = "",
     band: tuple[float, float] | None = None,
+    input: str | None = None,
     **kwargs,
 ) -> Figure:
-    """:func:`frf_figure` for one output of an :class:`~cubli_sysid.frf.FRFData`."""
+    """:func:`frf_figure` for one element of an :class:`~cubli_sysid.frf.FRFData`: the
+    output ``output`` and the input ``input`` (default: the only input)."""
     i = frf.output_index(output)
-    return frf_figure(frf.f, frf.G[i], frf.var_total[i], frf.var_noise[i], G_model=G_model,
-                      output=output, unit=unit, band=band, **kwargs)
+    j = frf.input_index(input) if input is not None else frf.inputs.index(frf.input)
+    return frf_figure(frf.f, frf.G[i, j], frf.var_total[i, j], frf.var_noise[i, j],
+                      G_model=G_model, output=output, unit=unit, band=band, **kwargs)
 
 
 def time_figure(

@@ -75,9 +75,9 @@ def exact_frf(true=TRUE, rel_sd: float = 0.01, R: int = 4, P: int = 7, corr: boo
         C = C * np.eye(3)[None]
     var = np.real(np.einsum("fii->if", C))
     return FRFData(fs=FS, samples_per_period=500, realizations=R, periods=P,
-                   outputs=models.OUTPUTS, lines=np.arange(1, 51), f=f, G=G,
-                   var_total=var, var_noise=var, cov_total=C, cov_noise=C,
-                   U_R=np.ones(50, complex), Y_R=G)
+                   outputs=models.OUTPUTS, lines=np.arange(1, 51), f=f, G=G[:, None],
+                   var_total=var[:, None], var_noise=var[:, None], cov_total=C, cov_noise=C,
+                   U_R=np.ones((1, 1, 50), complex), Y_R=G[:, None])
 
 
 @pytest.fixture(scope="module")
@@ -273,7 +273,7 @@ def test_json_contract_round_trip(frf, tmp_path):
     nr = np.array(doc["residuals"]["normalized_re"]) + 1j * np.array(
         doc["residuals"]["normalized_im"])
     assert nr.shape == (3, frf.f.size)
-    e = (frf.G - res.G_model) / np.sqrt(frf.var_noise)
+    e = (frf.G[:, 0] - res.G_model) / np.sqrt(frf.var_noise[:, 0])
     np.testing.assert_allclose(nr, e, rtol=1e-12)
     assert params_from_fit(doc) == res.params
     with pytest.raises(CubliError, match="exists"):
@@ -289,7 +289,7 @@ def test_model_error_detected():
     sampled-data fit at 1 % noise: the verdict must say so."""
     frf = exact_frf(rel_sd=0.003)
     Gc = models.frf_continuous(TRUE, frf.f)
-    bad = FRFData(**{**frf.__dict__, "G": Gc})
+    bad = FRFData(**{**frf.__dict__, "G": Gc[:, None]})
     res = fit_frf(bad)
     assert res.verdict == "model error" and res.cost_z > 3
 
@@ -302,8 +302,8 @@ def _frf_distorted(tau: float, scales) -> FRFData:
     d = np.sqrt(np.asarray(scales, dtype=float))
     Ct = base.cov_noise * np.outer(d, d)[None]
     G = models.frf_sampled(TRUE.replace(tau=tau), base.f, FS)
-    return FRFData(**{**base.__dict__, "G": G, "cov_total": Ct,
-                      "var_total": np.real(np.einsum("fii->if", Ct))})
+    return FRFData(**{**base.__dict__, "G": G[:, None], "cov_total": Ct,
+                      "var_total": np.real(np.einsum("fii->if", Ct))[:, None]})
 
 
 def test_small_model_error_tolerated_only_below_nonlinear_level():
@@ -361,7 +361,7 @@ def test_realization_level_covariance_is_parameter_scatter():
         1 + 1e-3 * rng.standard_normal((R, len(free))))
     Gr = np.stack([models.frf_sampled(TRUE.replace(**dict(zip(free, th, strict=True))),
                                       base.f, FS) for th in thetas])
-    frf = FRFData(**{**base.__dict__, "G": Gr.mean(0), "G_realizations": Gr,
+    frf = FRFData(**{**base.__dict__, "G": Gr.mean(0)[:, None], "G_realizations": Gr[:, :, None],
                      "cov_total": 10 * base.cov_total, "var_total": 10 * base.var_total})
     res = fit_frf(frf, n_starts=1)
     assert res.uncertainty["method"] == "realizations"

@@ -169,12 +169,12 @@ def test_matches_plain_loop_implementation():
             rz["u"].size)
     frf = estimate_frf(d, reals)
     G, cn, ct = plain_estimator(d, reals)
-    assert rel(frf.G, G) < 1e-6
+    assert rel(frf.G[:, 0], G) < 1e-6
     assert rel(frf.cov_noise, cn) < 1e-6
     assert rel(frf.cov_total, ct) < 1e-6
-    np.testing.assert_allclose(frf.var_noise, np.real(np.diagonal(cn, axis1=1, axis2=2)).T,
+    np.testing.assert_allclose(frf.var_noise[:, 0], np.real(np.diagonal(cn, axis1=1, axis2=2)).T,
                                rtol=1e-6)
-    np.testing.assert_allclose(frf.var_total, np.real(np.diagonal(ct, axis1=1, axis2=2)).T,
+    np.testing.assert_allclose(frf.var_total[:, 0], np.real(np.diagonal(ct, axis1=1, axis2=2)).T,
                                rtol=1e-6)
     # covariance matrices are Hermitian and positive semi-definite
     for C in (frf.cov_noise, frf.cov_total):
@@ -186,8 +186,8 @@ def test_matches_plain_loop_implementation():
             fs=d.fs, samples_per_period=d.samples_per_period, periods=d.periods,
             transient_periods=d.transient_periods, lines=d.lines, amplitudes=d.amplitudes,
             phases=d.phases[[r, r]]), [reals[r], reals[r]])
-        assert rel(frf.G_realizations[r], Gr) < 1e-9
-    assert np.all(np.isfinite(frf.snr_db))
+        assert rel(frf.G_realizations[r, :, 0], Gr) < 1e-9
+    assert np.all(np.isfinite(frf.snr_db[:, 0]))
 
 
 def test_noise_free_steady_state_equals_sampled_model():
@@ -195,8 +195,8 @@ def test_noise_free_steady_state_equals_sampled_model():
     reals = simulate_closed_loop(d, steady=True)
     frf = estimate_frf(d, reals)
     G0 = frf_sampled(NOMINAL, d.f, d.fs, tau=0.0)
-    assert rel(frf.G, G0) < 1e-9
-    assert np.max(frf.var_noise / np.abs(G0) ** 2) < 1e-18
+    assert rel(frf.G[:, 0], G0) < 1e-9
+    assert np.max(frf.var_noise[:, 0] / np.abs(G0) ** 2) < 1e-18
     np.testing.assert_allclose(frf.f, d.f)
 
 
@@ -207,13 +207,13 @@ def test_scaling_of_signals():
     a = estimate_frf(d, reals)
     scaled = [{**rz, "omega_w": 3 * rz["omega_w"], "u": 2 * rz["u"]} for rz in reals]
     b = estimate_frf(d, scaled)
-    np.testing.assert_allclose(b.G[2], 1.5 * a.G[2], rtol=1e-12)
-    np.testing.assert_allclose(b.var_total[2], 2.25 * a.var_total[2], rtol=1e-10)
-    np.testing.assert_allclose(b.var_noise[:2], 0.25 * a.var_noise[:2], rtol=1e-10)
+    np.testing.assert_allclose(b.G[2, 0], 1.5 * a.G[2, 0], rtol=1e-12)
+    np.testing.assert_allclose(b.var_total[2, 0], 2.25 * a.var_total[2, 0], rtol=1e-10)
+    np.testing.assert_allclose(b.var_noise[:2, 0], 0.25 * a.var_noise[:2, 0], rtol=1e-10)
     # a reference of another amplitude changes nothing (only its phase is used)
     c = estimate_frf(d, [{**rz, "r": 5 * rz["r"]} for rz in reals])
-    np.testing.assert_allclose(c.G, a.G, rtol=1e-12)
-    np.testing.assert_allclose(c.U_R, a.U_R, rtol=1e-12)
+    np.testing.assert_allclose(c.G[:, 0], a.G[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(c.U_R[0, 0], a.U_R[0, 0], rtol=1e-12)
 
 
 def test_generic_names_and_errors():
@@ -223,7 +223,7 @@ def test_generic_names_and_errors():
            for rz in reals]
     g = estimate_frf(d, gen, outputs=("a", "b"), input="cmd", reference="ref")
     e = estimate_frf(d, reals, outputs=("theta_h", "omega_h"))
-    np.testing.assert_allclose(g.G, e.G)
+    np.testing.assert_allclose(g.G[:, 0], e.G[:, 0])
     assert g.outputs == ("a", "b") and g.input == "cmd"
     with pytest.raises(CubliError, match="signal 'x' missing"):
         estimate_frf(d, reals, outputs=("x",))
@@ -249,11 +249,11 @@ def test_summary():
     assert s["lines"] == 10 and set(s["outputs"]) == set(OUTS)
     for i, name in enumerate(OUTS):
         np.testing.assert_allclose(s["outputs"][name]["snr_db"],
-                                   np.median(10 * np.log10(np.abs(frf.G[i]) ** 2
-                                                           / frf.var_total[i])))
+                                   np.median(10 * np.log10(np.abs(frf.G[i, 0]) ** 2
+                                                           / frf.var_total[i, 0])))
         np.testing.assert_allclose(s["outputs"][name]["total_over_noise_db"],
-                                   np.median(10 * np.log10(frf.var_total[i]
-                                                           / frf.var_noise[i])))
+                                   np.median(10 * np.log10(frf.var_total[i, 0]
+                                                           / frf.var_noise[i, 0])))
 
 
 def _h1(design: Design, reals, name):
@@ -279,9 +279,9 @@ def test_closed_loop_consistency_vs_h1():
     G0 = frf_sampled(NOMINAL, d.f, d.fs, tau=0.0)
     H1 = np.stack([_h1(d, reals, n) for n in OUTS])
     # the estimate's error is its own noise: |e|^2 / var averages ~1 (chi^2, 2 dof per line)
-    z2 = np.abs(frf.G - G0) ** 2 / frf.var_noise
+    z2 = np.abs(frf.G[:, 0] - G0) ** 2 / frf.var_noise[:, 0]
     assert 0.5 < z2.mean() < 1.6, z2.mean()
-    for X, biased in ((frf.G, False), (H1, True)):
+    for X, biased in ((frf.G[:, 0], False), (H1, True)):
         e = (X - G0) / G0
         mean = e.mean(axis=1)
         se = e.std(axis=1) / np.sqrt(e.shape[1])
@@ -302,9 +302,9 @@ def test_variances_match_monte_carlo_scatter():
         reals = simulate_closed_loop(d, sigma_in=0.05, sigma_out=(1e-4, 1e-3, 0.05),
                                      seed=100 + s)
         f = estimate_frf(d, reals)
-        Gs.append(f.G)
-        vn.append(f.var_noise)
-        vt.append(f.var_total)
+        Gs.append(f.G[:, 0])
+        vn.append(f.var_noise[:, 0])
+        vt.append(f.var_total[:, 0])
     Gs = np.array(Gs)
     emp = np.var(Gs, axis=0)
     ratio_n = np.mean(vn, axis=0) / emp
@@ -327,7 +327,7 @@ def test_h1_bias_monte_carlo():
     for s in range(30):
         reals = simulate_closed_loop(d, sigma_in=0.1, sigma_out=(1e-4, 1e-3, 0.05),
                                      seed=500 + s)
-        e_est.append(estimate_frf(d, reals).G / G0 - 1)
+        e_est.append(estimate_frf(d, reals).G[:, 0] / G0 - 1)
         e_h1.append(np.stack([_h1(d, reals, n) for n in OUTS]) / G0 - 1)
     for e, biased in ((np.array(e_est), False), (np.array(e_h1), True)):
         mean = e.mean(axis=0)

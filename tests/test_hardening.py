@@ -550,7 +550,7 @@ def test_fit_on_an_frf_with_nan(cli, work):
         shutil.copy(work / "frf.h5", work / f"frf-{name}.h5")
         with h5py.File(work / f"frf-{name}.h5", "r+") as fh:
             x = fh[f"frf/{name}"][()]
-            x[1, 4] = np.nan
+            x[1, 0, 4] = np.nan
             fh[f"frf/{name}"][...] = x
     with untouched(work):
         refused(cli("fit", work / "frf-G.h5", "-o", work / "fit.json"),

@@ -49,9 +49,10 @@ def _frf(ny: int = 3, F: int = 5, R: int = 2, seed: int = 3) -> FRFData:
     return FRFData(
         fs=50.0, samples_per_period=40, realizations=R, periods=3,
         outputs=("theta_h", "omega_h", "omega_w")[:ny], lines=np.arange(1, F + 1),
-        f=np.arange(1, F + 1) * 50.0 / 40, G=c(ny, F), var_total=rng.random((ny, F)),
-        var_noise=rng.random((ny, F)), cov_total=c(F, ny, ny), cov_noise=c(F, ny, ny),
-        U_R=c(F), Y_R=c(ny, F), G_realizations=c(R, ny, F), quality={"dropped": 0},
+        f=np.arange(1, F + 1) * 50.0 / 40, G=c(ny, 1, F), var_total=rng.random((ny, 1, F)),
+        var_noise=rng.random((ny, 1, F)), cov_total=c(F, ny, ny), cov_noise=c(F, ny, ny),
+        U_R=c(1, 1, F), Y_R=c(ny, 1, F), G_realizations=c(R, ny, 1, F), quality={"dropped": 0},
+        spectra_cov_noise=c(F, 1, ny + 1, ny + 1), spectra_cov_total=c(F, 1, ny + 1, ny + 1),
     )
 
 

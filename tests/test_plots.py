@@ -117,10 +117,11 @@ def test_plot_frf_takes_frfdata_by_output_name():
     F = f.size
     Gm = np.vstack([G, 2 * G])
     frf = FRFData(fs=50.0, samples_per_period=500, realizations=4, periods=7,
-                  outputs=("theta_h", "omega_h"), lines=np.arange(1, F + 1), f=f, G=Gm,
-                  var_total=np.vstack([vt, vt]), var_noise=np.vstack([vn, vn]),
+                  outputs=("theta_h", "omega_h"), lines=np.arange(1, F + 1), f=f,
+                  G=Gm[:, None], var_total=np.vstack([vt, vt])[:, None],
+                  var_noise=np.vstack([vn, vn])[:, None],
                   cov_total=np.zeros((F, 2, 2), complex), cov_noise=np.zeros((F, 2, 2), complex),
-                  U_R=np.ones(F, complex), Y_R=Gm)
+                  U_R=np.ones((1, 1, F), complex), Y_R=Gm[:, None])
     fig = plots.plot_frf(frf, "omega_h")
     np.testing.assert_allclose(_line(fig.axes[0], r"$|\hat G|$ measured").get_ydata(),
                                20 * np.log10(2 * np.abs(G)), rtol=1e-12)

@@ -56,9 +56,10 @@ def make_frf(G: np.ndarray, seed: int = 0, outputs=OUTS, quality=None) -> FRFDat
     vt = vn * rng.uniform(0.3, 4.0, vn.shape)
     F, ny = G.shape[1], G.shape[0]
     return FRFData(fs=FS, samples_per_period=N, realizations=R, periods=P, outputs=outputs,
-                   lines=LINES[:F], f=F_HZ[:F], G=G, var_total=vt, var_noise=vn,
-                   cov_total=np.zeros((F, ny, ny), complex),
-                   cov_noise=np.zeros((F, ny, ny), complex), U_R=np.ones(F, complex), Y_R=G,
+                   lines=LINES[:F], f=F_HZ[:F], G=G[:, None], var_total=vt[:, None],
+                   var_noise=vn[:, None], cov_total=np.zeros((F, ny, ny), complex),
+                   cov_noise=np.zeros((F, ny, ny), complex), U_R=np.ones((1, 1, F), complex),
+                   Y_R=G[:, None],
                    quality=quality if quality is not None else {
                        "realization_starts": [0, 4000, 8000, 12000], "dropped_samples": 0,
                        "transient_warning": "realization 2: first kept period differs"})
@@ -167,10 +168,10 @@ def test_model_frf_is_the_sampled_data_model_of_the_fitted_params(outputs):
     Gm = report.model_frf(make_fit(TRUE), frf)
     assert list(Gm) == list(outputs)
     for i, o in enumerate(outputs):
-        np.testing.assert_allclose(Gm[o], frf.G[i], rtol=1e-9, atol=0)
+        np.testing.assert_allclose(Gm[o], frf.G[i, 0], rtol=1e-9, atol=0)
     # and a 2 % change in Theta shows as a visible error
     Gm2 = report.model_frf(make_fit({**TRUE, "Theta": TRUE["Theta"] * 1.02}), frf)
-    assert np.max(np.abs(Gm2[outputs[0]] / frf.G[0] - 1)) > 1e-3
+    assert np.max(np.abs(Gm2[outputs[0]] / frf.G[0, 0] - 1)) > 1e-3
 
 
 def test_model_frf_applies_the_fitted_delay():

@@ -1,32 +1,41 @@
-"""Maximum-likelihood fit of the physical parameters to an FRF (paper eq. 31)."""
+"""Maximum-likelihood fit of physical parameters to an FRF (paper eq. 31).
+
+The fit works on the elements of ``vec(G)`` (column-major, element ``(i, j)`` at
+``i + ny j``) through the model interface of :mod:`cubli_sysid.models`: the edge model is
+``nu = 1``, where the elements are the outputs.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.optimize
 import scipy.stats
 
-from cubli_sysid import edge as models
-from cubli_sysid.edge.params import FIT_PARAMETERS, NOMINAL, OUTPUTS, PARAM_INFO, EdgeParams
+from cubli_sysid.edge.plant import EDGE_MODEL, TAU_MAX
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.result import FitResult, _num
 from cubli_sysid.fit.validation import VERDICT_Z, cost_validation, nonlinear_ratio
-from cubli_sysid.fit.weighting import _select_outputs, bootstrap_total_weighting, make_weighting
+from cubli_sysid.fit.weighting import (
+    Weighting,
+    _select_outputs,
+    bootstrap_total_weighting,
+    make_weighting,
+)
 from cubli_sysid.frf.data import FRFData
+from cubli_sysid.models import PlantModel, get_model, model_for
 
-#: Default free parameters (K_m fixed from the parameter file: the datasheet value).
-DEFAULT_FREE: tuple[str, ...] = ("C_w", "Theta", "Theta_w", "l_h")
+#: Default free parameters of the edge model (K_m fixed from the parameter file: the
+#: datasheet value); other models give theirs as ``default_free``.
+DEFAULT_FREE: tuple[str, ...] = EDGE_MODEL.default_free
 
 
 #: Covariance methods accepted by :func:`fit_frf`.
 UNCERTAINTY: tuple[str, ...] = ("auto", "lines", "realizations")
-
-
-#: Upper bound of the fitted delay [s].
-TAU_MAX = 0.2
 
 
 #: Positive parameters stay within a factor exp(LOG_RANGE) = 1000 of their start.
@@ -37,27 +46,31 @@ LOG_RANGE = math.log(1e3)
 
 
 def resolve_free(
-    free: Sequence[str] | None, fixed: Mapping[str, float] | None, delay: bool
+    free: Sequence[str] | None, fixed: Mapping[str, float] | None, delay: bool,
+    model: PlantModel = EDGE_MODEL,
 ) -> tuple[str, ...]:
-    """The free parameter set from ``free`` (default :data:`DEFAULT_FREE`), ``fixed`` and
-    ``delay``; unknown names are CubliErrors listing the known ones."""
+    """The free parameter set from ``free`` (default the model's ``default_free``),
+    ``fixed`` and ``delay``; unknown names are CubliErrors listing the known ones."""
     fixed = dict(fixed or {})
-    unknown = [n for n in fixed if n not in PARAM_INFO]
+    known = model.param_info
+    unknown = [n for n in fixed if n not in known]
     if unknown:
         raise CubliError(
-            f"--fix: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(PARAM_INFO)}"
+            f"--fix: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(known)}"
         )
-    names = list(DEFAULT_FREE if free is None else free)
+    names = list(model.default_free if free is None else free)
     if not names and free is not None:
         raise CubliError("--free: no parameter given")
-    unknown = [n for n in names if n not in FIT_PARAMETERS]
+    unknown = [n for n in names if n not in model.fit_parameters]
     if unknown:
         raise CubliError(
             f"--free: unknown or unfittable parameter(s) {', '.join(unknown)}; "
-            f"fittable: {', '.join(FIT_PARAMETERS)}"
+            f"fittable: {', '.join(model.fit_parameters)}"
         )
     if len(set(names)) != len(names):
         raise CubliError(f"--free: parameter listed twice in {', '.join(names)}")
+    if delay and "tau" not in model.fit_parameters:
+        raise CubliError(f"--delay: the {model.name} model has no input delay tau")
     if delay and "tau" in fixed:
         raise CubliError("--delay fits tau, but --fix also holds it: give one of them")
     if delay and "tau" not in names:
@@ -68,47 +81,69 @@ def resolve_free(
     return tuple(names)
 
 
+def _vec(a: np.ndarray) -> np.ndarray:
+    """(..., ny, nu, F) -> (..., ny nu, F) in column-major vec order."""
+    return np.swapaxes(a, -2, -3).reshape(*a.shape[:-3], a.shape[-3] * a.shape[-2],
+                                          a.shape[-1])
+
+
 # --------------------------------------------------------------------------- optimiser
 
 
 class _Problem:
-    """Whitened residuals and Jacobian in the optimiser's coordinates."""
+    """Whitened residuals and Jacobian in the optimiser's coordinates.
 
-    def __init__(self, frf, rows, model_rows, weighting, start, free):
+    Positive parameters are searched as ``log(value / ref)``, linear ones (the delay) in
+    units of the model's ``linear_scale``.
+    """
+
+    def __init__(self, frf, rows, model_rows, weighting, start, free,
+                 model: PlantModel = EDGE_MODEL):
+        self.model_ = model
         self.fs = float(frf.fs)
         self.f = np.asarray(frf.f, dtype=float)
-        self.G_hat = frf.G[rows]  # (ny, F)
+        self.G_hat = frf.vec("G")[rows]  # (n_rows, F)
         self.model_rows = list(model_rows)
-        self.Linv = np.linalg.inv(weighting.chol)  # (F, ny, ny)
+        self.Linv = np.linalg.inv(weighting.chol)  # (F, n_rows, n_rows)
         self.start = start
         self.free = tuple(free)
         self.T = 1.0 / self.fs
+        self.is_tau = np.array([model.coordinate(n) == "linear" for n in self.free])
+        scale = [model.linear_scale(n, self.fs) if lin else 1.0
+                 for n, lin in zip(self.free, self.is_tau, strict=True)]
+        self.scale = np.array(scale)
         ref = []
-        for n in self.free:
-            v = getattr(start, n)
-            if n == "tau":
-                ref.append(self.T)
-            else:
-                ref.append(v if v > 0 else getattr(NOMINAL, n))
+        for n, lin, sc in zip(self.free, self.is_tau, scale, strict=True):
+            v = model.value(start, n)
+            ref.append(sc if lin else (v if v > 0 else model.value(model.nominal, n)))
         self.ref = np.array(ref)
-        self.is_tau = np.array([n == "tau" for n in self.free])
         self.n_eval = 0
 
-    def params(self, x: np.ndarray) -> EdgeParams:
-        vals = np.where(self.is_tau, x * self.T, self.ref * np.exp(np.where(self.is_tau, 0, x)))
-        return self.start.replace(**{n: float(v) for n, v in zip(self.free, vals, strict=True)})
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the optimiser's coordinates."""
+        lo = [self.model_.linear_bounds(n)[0] / s if lin else -LOG_RANGE
+              for n, lin, s in zip(self.free, self.is_tau, self.scale, strict=True)]
+        hi = [self.model_.linear_bounds(n)[1] / s if lin else LOG_RANGE
+              for n, lin, s in zip(self.free, self.is_tau, self.scale, strict=True)]
+        return np.array(lo, dtype=float), np.array(hi, dtype=float)
 
-    def x_of(self, p: EdgeParams) -> np.ndarray:
-        v = np.array([getattr(p, n) for n in self.free])
+    def params(self, x: np.ndarray):
+        vals = np.where(self.is_tau, x * self.scale,
+                        self.ref * np.exp(np.where(self.is_tau, 0, x)))
+        return self.model_.from_vector(self.start, self.free, vals)
+
+    def x_of(self, p) -> np.ndarray:
+        v = self.model_.to_vector(p, self.free)
         with np.errstate(divide="ignore"):
-            return np.where(self.is_tau, v / self.T, np.log(np.maximum(v, 1e-300) / self.ref))
+            return np.where(self.is_tau, v / self.scale,
+                            np.log(np.maximum(v, 1e-300) / self.ref))
 
-    def dparam_dx(self, p: EdgeParams) -> np.ndarray:
-        v = np.array([getattr(p, n) for n in self.free])
-        return np.where(self.is_tau, self.T, v)
+    def dparam_dx(self, p) -> np.ndarray:
+        v = self.model_.to_vector(p, self.free)
+        return np.where(self.is_tau, self.scale, v)
 
     def whiten(self, e: np.ndarray) -> np.ndarray:
-        """``L_k^-1 e_k`` for e of shape (..., ny, F) -> (..., ny, F)."""
+        """``L_k^-1 e_k`` for e of shape (..., n_rows, F) -> (..., n_rows, F)."""
         return np.einsum("fij,...jf->...if", self.Linv, e)
 
     @staticmethod
@@ -116,8 +151,13 @@ class _Problem:
         return np.concatenate([w.real.reshape(*w.shape[:-2], -1),
                                w.imag.reshape(*w.shape[:-2], -1)], axis=-1)
 
-    def model(self, p: EdgeParams) -> np.ndarray:
-        return models.frf_sampled(p, self.f, self.fs)[self.model_rows]
+    def model(self, p) -> np.ndarray:
+        return _vec(self.model_.frf(p, self.f, self.fs))[self.model_rows]
+
+    def sensitivity(self, p, names: Sequence[str]) -> np.ndarray:
+        """``dG/d name`` of the fitted elements, shape (len(names), n_rows, F)."""
+        _, dG = self.model_.frf_sensitivity(p, self.f, self.fs, names)
+        return _vec(dG)[:, self.model_rows, :]
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         self.n_eval += 1
@@ -127,11 +167,10 @@ class _Problem:
             return np.full(2 * self.G_hat.size, 1e6)
         return self.stack(self.whiten(self.G_hat - self.model(p)))
 
-    def jac_physical(self, p: EdgeParams) -> np.ndarray:
+    def jac_physical(self, p) -> np.ndarray:
         """Jacobian of the stacked whitened residual w.r.t. the physical free parameters."""
-        _, dG = models.frf_sampled_sensitivity(p, self.f, self.fs, self.free)
-        Dw = -self.whiten(dG[:, self.model_rows, :])  # (n, ny, F)
-        return self.stack(Dw).T  # (2 ny F, n)
+        Dw = -self.whiten(self.sensitivity(p, self.free))  # (n, n_rows, F)
+        return self.stack(Dw).T  # (2 n_rows F, n)
 
     def jac(self, x: np.ndarray) -> np.ndarray:
         p = self.params(x)
@@ -140,7 +179,8 @@ class _Problem:
 
 def _starts(problem: _Problem, n_starts: int, seed: int) -> list[np.ndarray]:
     """The given start and ``n_starts - 1`` deterministic spreads around it (a factor
-    of up to 2 either way in every positive parameter, tau within 0..2 samples)."""
+    of up to 2 either way in every positive parameter, linear ones (tau) within 0 to 2
+    of their unit step: 0 .. 2 samples)."""
     x0 = problem.x_of(problem.start)
     out = [x0]
     rng = np.random.default_rng(seed)
@@ -151,15 +191,216 @@ def _starts(problem: _Problem, n_starts: int, seed: int) -> list[np.ndarray]:
     return out
 
 
+@dataclass(frozen=True)
+class _Optimum:
+    """The best of the starts: optimiser result, cost, runs, convergence, bounds."""
+
+    res: Any
+    cost: float
+    runs: list
+    converged: bool
+    lb: np.ndarray
+    ub: np.ndarray
+
+
+def _optimise(prob: _Problem, n_starts: int, seed: int, max_nfev: int) -> _Optimum:
+    """Minimise the whitened cost from every start (trust-region least squares)."""
+    lb, ub = prob.bounds()
+    runs, results = [], []
+    for i, x0 in enumerate(_starts(prob, n_starts, seed)):
+        x0 = np.clip(x0, lb, ub)
+        res = scipy.optimize.least_squares(
+            prob.residual, x0, jac=prob.jac, bounds=(lb, ub), method="trf",
+            x_scale=1.0, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=max_nfev,
+        )
+        cost = float(2.0 * res.cost)
+        runs.append({"start": i, "cost": cost, "status": int(res.status), "nfev": int(res.nfev),
+                     "message": str(res.message)})
+        results.append((res, cost))
+    ok = [rc for rc in results if rc[0].status > 0]
+    # the lowest cost among the converged starts, else the lowest cost found
+    res, cost = min(ok or results, key=lambda rc: rc[1])
+    return _Optimum(res, cost, runs, bool(ok), lb, ub)
+
+
+# --------------------------------------------------------------------------- uncertainty
+
+
+@dataclass(frozen=True)
+class _Uncertainty:
+    """Covariances of the estimate and the cost statistics they imply."""
+
+    cov: np.ndarray
+    cov_lines: np.ndarray
+    cov_real: np.ndarray | None
+    method: str
+    expected: float
+    cost_std: float
+    nl_ratio: float
+    nl_limit: float
+
+
+def _line_covariance(frf: FRFData, prob: _Problem, weighting: Weighting, rows: list[int],
+                     p_hat, n_boot: int, seed: int) -> tuple:
+    """Covariance over lines: sandwich (noise weighting) or bootstrap (total weighting).
+
+    Returns ``(cov_lines, expected, cost_std, trace_total, H, Dw)``.
+    """
+    Jp = prob.jac_physical(p_hat)  # (2 n_rows F, n) whitened, physical units
+    H = Jp.T @ Jp
+    ny, F, n = len(rows), frf.f.size, len(prob.free)
+    Dw = (Jp[: ny * F] + 1j * Jp[ny * F:]).reshape(ny, F, n)  # complex whitened Jacobian
+    Sw = weighting.S_white  # (F, ny, ny)
+    Mid = 0.5 * np.real(np.einsum("ifa,fij,jfb->ab", np.conj(Dw), Sw, Dw))
+    try:
+        Hinv = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        Hinv = np.full((n, n), np.nan)
+    trace_total = float(np.sum(np.real(np.einsum("fii->f", Sw))))
+    if weighting.key == "noise":
+        # W independent of S and of e: the plug-in sandwich is unbiased given W
+        cov = Hinv @ Mid @ Hinv
+        expected = trace_total - float(np.trace(Hinv @ Mid))
+        cost_std = float(math.sqrt(np.sum(weighting.line_var)))
+    else:
+        # weights and plug-in covariance are the same R - 1 dof sample variances:
+        # linearised parametric bootstrap of (weights, FRF errors) at this Jacobian
+        J = -np.moveaxis(prob.sensitivity(p_hat, prob.free), 0, -1)  # (ny, F, n)
+        S = frf.cov_total[:, rows][:, :, rows]
+        cov, expected, cost_std = bootstrap_total_weighting(
+            np.moveaxis(J, 1, 0), S, weighting.dof, n_boot, seed
+        )
+    return 0.5 * (cov + cov.T), float(expected), cost_std, trace_total, H, Dw
+
+
+def _realization_covariance(frf: FRFData, prob: _Problem, rows: list[int], p_hat,
+                            H: np.ndarray, Dw: np.ndarray) -> np.ndarray | None:
+    """Each realization's FRF projected onto the parameters: their sample covariance."""
+    if frf.G_realizations is None or frf.G_realizations.shape[0] < 2:
+        return None
+    ny, F, n = Dw.shape
+    Dg = prob.whiten(frf.vec("G_realizations")[:, rows] - prob.model(p_hat)[None])
+    g = Dw.reshape(ny * F, n).conj().T @ Dg.reshape(Dg.shape[0], ny * F).T
+    d_r = np.linalg.solve(H, np.real(g)).T  # (R, n): the same normal equations
+    return np.atleast_2d(np.cov(d_r.T, ddof=1)) / d_r.shape[0]
+
+
+def _uncertainty(frf: FRFData, prob: _Problem, weighting: Weighting, rows: list[int], p_hat,
+                 uncertainty: str, n_boot: int, seed: int) -> _Uncertainty:
+    """The reported covariance: over lines, or from the realizations (see fit_frf)."""
+    cov_lines, expected, cost_std, trace_total, H, Dw = _line_covariance(
+        frf, prob, weighting, rows, p_hat, n_boot, seed)
+    cov_real = _realization_covariance(frf, prob, rows, p_hat, H, Dw)
+    nl_ratio, nl_limit = nonlinear_ratio(frf, rows)
+    method = uncertainty
+    if method == "auto":
+        method = ("realizations" if (weighting.key == "noise" and cov_real is not None
+                                     and nl_ratio > nl_limit) else "lines")
+    cov = cov_lines
+    if method == "realizations":
+        # variances from the scatter of the R realizations (they hold the distortions),
+        # correlations from the lines: an R - 1 dof sample covariance of n > R - 1
+        # parameters is singular and would claim some combinations known exactly
+        d = np.sqrt(np.clip(np.diag(cov_real), 0.0, None))
+        dl = np.sqrt(np.clip(np.diag(cov_lines), 0.0, None))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            corr = cov_lines / np.outer(dl, dl)
+        cov = np.outer(d, d) * np.where(np.isfinite(corr), corr, 0.0)
+    if method == "realizations" and weighting.key == "noise":
+        # the fit removes the part of the error in the span of the Jacobian: its size
+        # from the same realization-level covariance, E ||P e||^2 = tr(H cov)
+        expected = trace_total - float(np.trace(H @ cov_real))
+    return _Uncertainty(cov, cov_lines, cov_real, method, expected, cost_std, nl_ratio,
+                        nl_limit)
+
+
+def _uncertainty_record(u: _Uncertainty, requested: str, weighting: Weighting,
+                        free: tuple[str, ...], R: int) -> dict:
+    """The ``uncertainty`` entry of the fit JSON."""
+    def stds(c):
+        return None if c is None else {nm: _num(math.sqrt(max(c[i, i], 0.0)))
+                                       for i, nm in enumerate(free)}
+
+    real = u.method == "realizations"
+    return {
+        "method": u.method,
+        "requested": requested,
+        "dof": (R - 1) if real else None,
+        "t95": _num(float(scipy.stats.t.ppf(0.975, R - 1)) if real else 1.959963984540054),
+        "nonlinear_ratio": _num(u.nl_ratio),
+        "nonlinear_limit": _num(u.nl_limit),
+        "std_lines": stds(u.cov_lines),
+        "std_realizations": stds(u.cov_real),
+        "description": {
+            "lines": ("sandwich over lines with the total covariance (lines independent)"
+                      if weighting.key == "noise" else
+                      "linearised bootstrap of the sample-variance weights over lines"),
+            "realizations": (f"scatter of the R = {R} per-realization FRFs "
+                             "projected onto the parameters (R - 1 degrees of freedom)"),
+        }[u.method],
+    }
+
+
+# --------------------------------------------------------------------------- messages
+
+
+def _messages(opt: _Optimum, free: tuple[str, ...], n_starts: int) -> tuple[str, list[str]]:
+    """The optimiser's message and the free parameters that ended at a bound."""
+    res = opt.res
+    at_bound = [name for name, xi, lo, hi in zip(free, res.x, opt.lb, opt.ub, strict=True)
+                if xi <= lo + 1e-6 or xi >= hi - 1e-6]
+    if opt.converged:
+        message = (f"converged ({res.message.rstrip('.')}); best of {n_starts} start(s), "
+                   f"{sum(r['status'] > 0 for r in opt.runs)} converged")
+    else:
+        message = f"did not converge from any of {n_starts} start(s): {res.message}"
+    if at_bound:
+        message += (f"; {', '.join(at_bound)} at a bound (tau 0 .. {TAU_MAX:g} s, others "
+                    f"within a factor {math.exp(LOG_RANGE):.0f} of the start): "
+                    "its std is not meaningful")
+    return message, at_bound
+
+
+def _warnings(model: PlantModel, p_hat, std: dict, free: tuple[str, ...],
+              out_names: tuple[str, ...], at_bound: list[str], u: _Uncertainty,
+              requested: str, weighting: Weighting, validation: dict,
+              converged: bool) -> list[str]:
+    """Poorly determined parameters, bounds, unsupported uncertainty, non-convergence."""
+    out = []
+    poor = [name for name in free
+            if not (std[name] <= 0.5 * abs(model.value(p_hat, name))) and name != "tau"]
+    if poor:
+        out.append(
+            f"{', '.join(poor)} poorly determined from {', '.join(out_names)} (relative std "
+            "above 50 % or undefined): fix one of them from an independent source or fit "
+            "more outputs"
+        )
+    if at_bound:
+        out.append(f"{', '.join(at_bound)} ended at a bound of the search range")
+    if requested == "auto" and u.cov_real is None and weighting.key == "noise" \
+            and u.nl_ratio > u.nl_limit:
+        out.append(
+            "nonlinear distortions show (total/noise variance "
+            f"{u.nl_ratio:.2f} > {u.nl_limit:.2f}) but the FRF has no per-realization FRFs: "
+            "the per-line uncertainty may be off when the distortions are correlated over "
+            "the lines"
+        )
+    if validation["within_nonlinear"]:
+        out.append(validation["detail"])
+    if not converged:
+        out.append("the optimiser did not converge; the values are the best found")
+    return out
+
+
 def fit_frf(
     frf: FRFData,
-    start: EdgeParams = NOMINAL,
+    start: Any = None,
     free: Sequence[str] | None = None,
     fixed: Mapping[str, float] | None = None,
     outputs: Sequence[str] | None = None,
     weight: str | None = None,
     delay: bool = False,
-    nominal: EdgeParams | None = None,
+    nominal: Any = None,
     n_starts: int = 4,
     seed: int = 0,
     max_nfev: int = 200,
@@ -167,28 +408,30 @@ def fit_frf(
     uncertainty: str = "auto",
     frf_file: str | None = None,
     frf_sha256: str | None = None,
+    model: PlantModel | str | None = None,
 ) -> FitResult:
-    """Fit the sampled-data edge model to an FRF by minimising ``V_ML`` (paper eq. 31).
+    """Fit a sampled-data model to an FRF by minimising ``V_ML`` (paper eq. 31).
 
     Parameters
     ----------
     frf : FRFData
-        Estimated FRF ``u -> outputs`` with its (co)variances.
-    start : EdgeParams
-        Start values; the fixed parameters keep these values (unless in ``fixed``).
+        Estimated FRF ``inputs -> outputs`` with its (co)variances.
+    start : parameters of the model, optional
+        Start values (default the model's nominal); the fixed parameters keep these
+        values (unless in ``fixed``).
     free : sequence of str, optional
-        Free parameters (any of :data:`cubli_sysid.models.FIT_PARAMETERS`); default
-        :data:`DEFAULT_FREE` (K_m fixed: the datasheet value).
+        Free parameters (any of the model's ``fit_parameters``); default its
+        ``default_free`` (edge: :data:`DEFAULT_FREE`, K_m fixed: the datasheet value).
     fixed : mapping, optional
         ``{name: value}`` set before fitting and held (removed from the free set).
     outputs : sequence of str, optional
-        FRF rows fitted (default: all model outputs of the FRF).
+        FRF outputs fitted, for every input (default: all model outputs of the FRF).
     weight : {"auto", "total", "noise"}, optional
         Weighting of the cost (module docstring); default "auto".
     delay : bool
         Also fit the input delay ``tau`` [s] (bounded to 0 .. 0.2 s). The other free
         parameters are searched within a factor 1000 of their start.
-    nominal : EdgeParams, optional
+    nominal : parameters of the model, optional
         Reference values for the report (default ``start``).
     n_starts : int
         Starts tried: ``start`` plus ``n_starts - 1`` deterministic spreads of up to a
@@ -211,6 +454,9 @@ def fit_frf(
         exceeds the noise variance (:func:`nonlinear_ratio`), else ``lines``.
     frf_file, frf_sha256 : str, optional
         Recorded in the result.
+    model : PlantModel or str, optional
+        The model (or its name in :data:`cubli_sysid.models.MODELS`); default the model
+        whose inputs and outputs the FRF has (:func:`cubli_sysid.models.model_for`).
 
     Returns
     -------
@@ -229,168 +475,37 @@ def fit_frf(
                                           or frf.G_realizations.shape[0] < 2):
         raise CubliError("--uncertainty realizations: the FRF has no per-realization "
                          "FRFs (G_realizations) from at least 2 realizations")
+    if isinstance(model, str):
+        model = get_model(model)
+    model = model_for(frf.inputs, frf.outputs) if model is None else model
     fixed = dict(fixed or {})
-    free_t = resolve_free(free, fixed, delay)
+    free_t = resolve_free(free, fixed, delay, model)
+    start = model.nominal if start is None else start
     try:
-        start = start.replace(**{k: float(v) for k, v in fixed.items()})
+        start = model.with_values(start, fixed)
     except (TypeError, ValueError) as exc:
         raise CubliError(f"--fix: {exc}") from None
     nominal = start if nominal is None else nominal
-    rows = _select_outputs(frf, outputs)
-    out_names = tuple(frf.outputs[r] for r in rows)
-    model_rows = [OUTPUTS.index(o) for o in out_names]
+    rows, model_rows, out_names = _select_outputs(frf, outputs, model)
     n_starts = int(n_starts)
     if n_starts < 1:
         raise CubliError(f"--starts must be >= 1, got {n_starts}")
-
-    ident = models.identifiability(start, free_t, frf.f, frf.fs, outputs=model_rows)
+    ident = model.identifiability(start, free_t, frf.f, frf.fs, rows=model_rows)
     if not ident.identifiable:
         raise CubliError(f"cannot fit {', '.join(free_t)} from {', '.join(out_names)}: "
                          f"{ident.message}")
     weighting = make_weighting(frf, rows, "auto" if weight is None else weight)
-    prob = _Problem(frf, rows, model_rows, weighting, start, free_t)
-
-    lb = np.where(prob.is_tau, 0.0, -LOG_RANGE)
-    ub = np.where(prob.is_tau, TAU_MAX / prob.T, LOG_RANGE)
-    runs, results = [], []
-    for i, x0 in enumerate(_starts(prob, n_starts, seed)):
-        x0 = np.clip(x0, lb, ub)
-        res = scipy.optimize.least_squares(
-            prob.residual, x0, jac=prob.jac, bounds=(lb, ub), method="trf",
-            x_scale=1.0, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=max_nfev,
-        )
-        cost = float(2.0 * res.cost)
-        runs.append({"start": i, "cost": cost, "status": int(res.status), "nfev": int(res.nfev),
-                     "message": str(res.message)})
-        results.append((res, cost))
-    ok = [rc for rc in results if rc[0].status > 0]
-    converged = bool(ok)
-    # the lowest cost among the converged starts, else the lowest cost found
-    best = min(ok or results, key=lambda rc: rc[1])
-    res, cost = best
-    p_hat = prob.params(res.x)
-    n = len(free_t)
-
-    # uncertainty over lines: sandwich with the plug-in total covariance, or bootstrap
-    Jp = prob.jac_physical(p_hat)  # (2 ny F, n) whitened, physical units
-    G_model_hat = prob.model(p_hat)
-    H = Jp.T @ Jp
-    ny, F = len(rows), frf.f.size
-    Dw = Jp[: ny * F] + 1j * Jp[ny * F:]  # complex whitened Jacobian, (ny F, n)
-    Dw = Dw.reshape(ny, F, n)
-    Sw = weighting.S_white  # (F, ny, ny)
-    Mid = 0.5 * np.real(np.einsum("ifa,fij,jfb->ab", np.conj(Dw), Sw, Dw))
-    try:
-        Hinv = np.linalg.inv(H)
-    except np.linalg.LinAlgError:
-        Hinv = np.full((n, n), np.nan)
-    if weighting.key == "noise":
-        # W independent of S and of e: the plug-in sandwich is unbiased given W
-        cov = Hinv @ Mid @ Hinv
-        trace_total = float(np.sum(np.real(np.einsum("fii->f", Sw))))
-        expected = trace_total - float(np.trace(Hinv @ Mid))
-        cost_std = float(math.sqrt(np.sum(weighting.line_var)))
-    else:
-        # weights and plug-in covariance are the same R - 1 dof sample variances:
-        # linearised parametric bootstrap of (weights, FRF errors) at this Jacobian
-        _, dG = models.frf_sampled_sensitivity(p_hat, prob.f, prob.fs, free_t)
-        J = -np.moveaxis(dG[:, model_rows, :], 0, -1)  # (ny, F, n)
-        S = frf.cov_total[:, rows][:, :, rows]
-        cov, expected, cost_std = bootstrap_total_weighting(
-            np.moveaxis(J, 1, 0), S, weighting.dof, n_boot, seed
-        )
-    cov_lines = 0.5 * (cov + cov.T)
-    # realization level: each realization's FRF projected onto the parameters
-    cov_real = None
-    if frf.G_realizations is not None and frf.G_realizations.shape[0] >= 2:
-        Dg = prob.whiten(frf.G_realizations[:, rows] - G_model_hat[None])  # (R, ny, F)
-        g = Dw.reshape(ny * F, n).conj().T @ Dg.reshape(Dg.shape[0], ny * F).T
-        d_r = np.linalg.solve(H, np.real(g)).T  # (R, n): the same normal equations
-        cov_real = np.atleast_2d(np.cov(d_r.T, ddof=1)) / d_r.shape[0]
-    nl_ratio, nl_limit = nonlinear_ratio(frf, rows)
-    method = uncertainty
-    if method == "auto":
-        method = ("realizations" if (weighting.key == "noise" and cov_real is not None
-                                     and nl_ratio > nl_limit) else "lines")
-    cov = cov_lines
-    if method == "realizations":
-        # variances from the scatter of the R realizations (they hold the distortions),
-        # correlations from the lines: an R - 1 dof sample covariance of n > R - 1
-        # parameters is singular and would claim some combinations known exactly
-        d = np.sqrt(np.clip(np.diag(cov_real), 0.0, None))
-        dl = np.sqrt(np.clip(np.diag(cov_lines), 0.0, None))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            corr = cov_lines / np.outer(dl, dl)
-        cov = np.outer(d, d) * np.where(np.isfinite(corr), corr, 0.0)
-    if method == "realizations" and weighting.key == "noise":
-        # the fit removes the part of the error in the span of the Jacobian: its size
-        # from the same realization-level covariance, E ||P e||^2 = tr(H cov)
-        expected = trace_total - float(np.trace(H @ cov_real))
-    std = {name: float(math.sqrt(cov[i, i])) if cov[i, i] >= 0 else float("nan")
+    prob = _Problem(frf, rows, model_rows, weighting, start, free_t, model)
+    opt = _optimise(prob, n_starts, seed, max_nfev)
+    p_hat = prob.params(opt.res.x)
+    u = _uncertainty(frf, prob, weighting, rows, p_hat, uncertainty, n_boot, seed)
+    std = {name: float(math.sqrt(u.cov[i, i])) if u.cov[i, i] >= 0 else float("nan")
            for i, name in enumerate(free_t)}
-    validation = cost_validation(frf, rows, weighting, prob.Linv, cost, float(expected),
-                                 cost_std, nl_ratio, nl_limit)
-    verdict = validation["verdict"]
-
-    at_bound = [name for name, xi, lo, hi in zip(free_t, res.x, lb, ub, strict=True)
-                if xi <= lo + 1e-6 or xi >= hi - 1e-6]
-    if converged:
-        message = (f"converged ({res.message.rstrip('.')}); best of {n_starts} start(s), "
-                   f"{sum(r['status'] > 0 for r in runs)} converged")
-    else:
-        message = f"did not converge from any of {n_starts} start(s): {res.message}"
-    if at_bound:
-        message += (f"; {', '.join(at_bound)} at a bound (tau 0 .. {TAU_MAX:g} s, others "
-                    f"within a factor {math.exp(LOG_RANGE):.0f} of the start): "
-                    "its std is not meaningful")
-
-    warnings_ = []
-    poor = [name for name in free_t
-            if not (std[name] <= 0.5 * abs(getattr(p_hat, name))) and name != "tau"]
-    if poor:
-        warnings_.append(
-            f"{', '.join(poor)} poorly determined from {', '.join(out_names)} (relative std "
-            "above 50 % or undefined): fix one of them from an independent source or fit "
-            "more outputs"
-        )
-    if at_bound:
-        warnings_.append(f"{', '.join(at_bound)} ended at a bound of the search range")
-    if uncertainty == "auto" and cov_real is None and weighting.key == "noise" \
-            and nl_ratio > nl_limit:
-        warnings_.append(
-            "nonlinear distortions show (total/noise variance "
-            f"{nl_ratio:.2f} > {nl_limit:.2f}) but the FRF has no per-realization FRFs: "
-            "the per-line uncertainty may be off when the distortions are correlated over "
-            "the lines"
-        )
-    if validation["within_nonlinear"]:
-        warnings_.append(validation["detail"])
-    if not converged:
-        warnings_.append("the optimiser did not converge; the values are the best found")
-    def _stds(c):
-        return None if c is None else {nm: _num(math.sqrt(max(c[i, i], 0.0)))
-                                       for i, nm in enumerate(free_t)}
-
-    unc = {
-        "method": method,
-        "requested": uncertainty,
-        "dof": (int(frf.realizations) - 1) if method == "realizations" else None,
-        "t95": _num(float(scipy.stats.t.ppf(0.975, int(frf.realizations) - 1))
-                    if method == "realizations" else 1.959963984540054),
-        "nonlinear_ratio": _num(nl_ratio),
-        "nonlinear_limit": _num(nl_limit),
-        "std_lines": _stds(cov_lines),
-        "std_realizations": _stds(cov_real),
-        "description": {
-            "lines": ("sandwich over lines with the total covariance (lines independent)"
-                      if weighting.key == "noise" else
-                      "linearised bootstrap of the sample-variance weights over lines"),
-            "realizations": (f"scatter of the R = {frf.realizations} per-realization FRFs "
-                             "projected onto the parameters (R - 1 degrees of freedom)"),
-        }[method],
-    }
-    G_model = G_model_hat
-    rv = (frf.var_total if weighting.key == "total" else frf.var_noise)[rows]
+    validation = cost_validation(frf, rows, weighting, prob.Linv, opt.cost, float(u.expected),
+                                 u.cost_std, u.nl_ratio, u.nl_limit)
+    message, at_bound = _messages(opt, free_t, n_starts)
+    warnings_ = _warnings(model, p_hat, std, free_t, out_names, at_bound, u, uncertainty,
+                          weighting, validation, opt.converged)
     settings = {
         "free": list(free_t),
         "fixed": {k: float(v) for k, v in fixed.items()},
@@ -404,21 +519,28 @@ def fit_frf(
         "uncertainty": uncertainty,
         "realizations": int(frf.realizations),
         "periods": int(frf.periods),
-        "n_lines": int(F),
+        "n_lines": int(frf.f.size),
         "verdict_z": VERDICT_Z,
         "identifiability": ident.message,
     }
+    rv = frf.vec("var_total" if weighting.key == "total" else "var_noise")[rows]
     return FitResult(
-        params=p_hat, start=start, nominal=nominal, free=free_t, covariance=cov, std=std,
-        cost=cost, expected_cost=float(expected), cost_std=cost_std, verdict=verdict,
-        outputs=out_names, lines=np.asarray(frf.lines), f=np.asarray(frf.f), fs=float(frf.fs),
-        G_hat=frf.G[rows], G_model=G_model, residual_var=rv, converged=converged,
-        message=message, weighting=weighting, settings=settings, starts=runs,
-        warnings=warnings_, uncertainty=unc, validation=validation, frf_file=frf_file,
-        frf_sha256=frf_sha256, at_bound=tuple(at_bound),
+        params=p_hat, start=start, nominal=nominal, free=free_t, covariance=u.cov, std=std,
+        cost=opt.cost, expected_cost=float(u.expected), cost_std=u.cost_std,
+        verdict=validation["verdict"], outputs=out_names, lines=np.asarray(frf.lines),
+        f=np.asarray(frf.f), fs=float(frf.fs), G_hat=frf.vec("G")[rows],
+        G_model=prob.model(p_hat), residual_var=rv, converged=opt.converged,
+        message=message, weighting=weighting, settings=settings, starts=opt.runs,
+        warnings=warnings_,
+        uncertainty=_uncertainty_record(u, uncertainty, weighting, free_t,
+                                        int(frf.realizations)),
+        validation=validation, frf_file=frf_file, frf_sha256=frf_sha256,
+        at_bound=tuple(at_bound), model=model,
     )
 
 
-def params_from_fit(doc: Mapping) -> EdgeParams:
-    """The fitted :class:`EdgeParams` of a fit JSON document (see :func:`read_fit_json`)."""
-    return EdgeParams(**{k: v["value"] for k, v in doc["parameters"].items()})
+def params_from_fit(doc: Mapping):
+    """The fitted parameters of a fit JSON document (see :func:`read_fit_json`), as the
+    parameter object of the model it names (``model_name``; edge when absent)."""
+    model = get_model(doc.get("model_name", "edge"))
+    return model.from_values({k: v["value"] for k, v in doc["parameters"].items()})

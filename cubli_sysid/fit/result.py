@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from cubli_sysid.edge.params import PARAM_INFO, EdgeParams
+from cubli_sysid.edge.plant import EDGE_MODEL
 from cubli_sysid.fit.weighting import Weighting
+from cubli_sysid.models import PlantModel
 
 #: Schema of the fit JSON.
 SCHEMA = "cubli-sysid/fit"
@@ -24,11 +25,11 @@ class FitResult:
 
     Attributes
     ----------
-    params : EdgeParams
+    params : parameters of the model (EdgeParams for the edge)
         Fitted parameters (fixed ones as given).
-    start : EdgeParams
+    start : parameters of the model
         Start values (parameter file with ``fixed`` applied).
-    nominal : EdgeParams
+    nominal : parameters of the model
         Reference values for the "change from nominal" column.
     free : tuple of str
         Free parameters, in the order of ``covariance``.
@@ -42,12 +43,14 @@ class FitResult:
     verdict : str
         ``"consistent"`` or ``"model error"`` (see :func:`cost_validation`).
     outputs : tuple of str
+        Names of the fitted elements of vec(G) (the outputs for one input).
     lines : ndarray of int
     f : ndarray [Hz]
     fs : float [Hz]
-    G_hat, G_model : ndarray, shape (ny, F), complex
-    residual_var : ndarray, shape (ny, F)
-        Per-output variance of the weighting (to normalise residuals).
+    G_hat, G_model : ndarray, shape (n_rows, F), complex
+        Measured and model FRF of the fitted elements.
+    residual_var : ndarray, shape (n_rows, F)
+        Per-element variance of the weighting (to normalise residuals).
     converged : bool
     message : str
     weighting : Weighting
@@ -65,11 +68,13 @@ class FitResult:
     at_bound : tuple of str
         Free parameters that ended at a bound of the search range (their std is not
         meaningful).
+    model : PlantModel
+        The model fitted (its ``name`` is recorded as ``model_name``).
     """
 
-    params: EdgeParams
-    start: EdgeParams
-    nominal: EdgeParams
+    params: Any
+    start: Any
+    nominal: Any
     free: tuple[str, ...]
     covariance: np.ndarray
     std: dict[str, float]
@@ -95,6 +100,7 @@ class FitResult:
     frf_file: str | None = None
     frf_sha256: str | None = None
     at_bound: tuple[str, ...] = ()
+    model: PlantModel = EDGE_MODEL
 
     @property
     def correlation(self) -> np.ndarray:
@@ -105,7 +111,7 @@ class FitResult:
 
     @property
     def normalized_residuals(self) -> np.ndarray:
-        """``(G_hat - G_model) / sqrt(residual_var)``, shape (ny, F), complex."""
+        """``(G_hat - G_model) / sqrt(residual_var)``, shape (n_rows, F), complex."""
         return (self.G_hat - self.G_model) / np.sqrt(self.residual_var)
 
     @property
@@ -116,9 +122,10 @@ class FitResult:
     def table(self) -> list[dict[str, Any]]:
         """Rows for printing: name, value, std, rel_std, unit, nominal, change, free."""
         rows = []
-        for name in self.free + tuple(n for n in _TABLE_FIXED if n not in self.free):
-            v = getattr(self.params, name)
-            nom = getattr(self.nominal, name)
+        m = self.model
+        for name in self.free + tuple(n for n in m.fit_parameters if n not in self.free):
+            v = m.value(self.params, name)
+            nom = m.value(self.nominal, name)
             s = self.std.get(name)
             rows.append(
                 {
@@ -126,7 +133,7 @@ class FitResult:
                     "value": v,
                     "std": s,
                     "rel_std": (s / abs(v)) if (s is not None and v != 0) else None,
-                    "unit": PARAM_INFO[name].unit,
+                    "unit": m.param_info[name].unit,
                     "nominal": nom,
                     "change": ((v - nom) / nom) if nom != 0 else None,
                     "free": name in self.free,
@@ -138,28 +145,25 @@ class FitResult:
         """The fit JSON document (format in ``docs/fit.md``)."""
         from cubli_sysid import __version__
 
+        m = self.model
         params = {}
-        for name, value in self.params.as_dict().items():
+        for name, value in m.as_dict(self.params).items():
             s = self.std.get(name)
             params[name] = {
                 "value": value,
                 "std": _num(s) if name in self.free else None,
-                "unit": PARAM_INFO[name].unit,
+                "unit": m.param_info[name].unit,
                 "free": name in self.free,
-                "nominal": getattr(self.nominal, name),
-                "start": getattr(self.start, name),
+                "nominal": m.value(self.nominal, name),
+                "start": m.value(self.start, name),
             }
         nr = self.normalized_residuals
         w = self.weighting
         return {
             "schema": SCHEMA,
             "schema_version": SCHEMA_VERSION,
-            "model": (
-                f"sampled-data edge model (zero-order hold at fs = {self.fs:g} Hz, "
-                + ("input delay tau fitted" if "tau" in self.free else
-                   f"input delay tau = {self.params.tau:g} s fixed")
-                + ")"
-            ),
+            "model_name": m.name,
+            "model": m.fit_description(self.params, self.free, self.fs),
             "parameters": params,
             "correlation": {"names": list(self.free), "matrix": _nums(self.correlation)},
             "covariance": {"names": list(self.free), "matrix": _nums(self.covariance)},
@@ -193,10 +197,6 @@ class FitResult:
             "frf_sha256": self.frf_sha256,
             "tool_version": __version__,
         }
-
-
-#: Parameters shown in the table after the free ones.
-_TABLE_FIXED: tuple[str, ...] = ("K_m", "C_w", "Theta", "Theta_w", "l_h", "tau")
 
 
 def _num(x: float | None) -> float | None:

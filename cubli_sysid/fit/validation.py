@@ -17,7 +17,7 @@ VERDICT_Z = 3.0
 
 
 def nonlinear_ratio(frf: FRFData, rows: Sequence[int]) -> tuple[float, float]:
-    """Mean of ``var_total / var_noise`` over the lines and outputs ``rows``, and the
+    """Mean of ``var_total / var_noise`` over the lines and vec(G) elements ``rows``, and the
     level above which it shows nonlinear distortions.
 
     Without distortions each ratio is ``F(2(R-1), 2R(P-1))`` distributed (mean
@@ -31,10 +31,10 @@ def nonlinear_ratio(frf: FRFData, rows: Sequence[int]) -> tuple[float, float]:
     """
     R, P = int(frf.realizations), int(frf.periods)
     d1, d2 = 2.0 * (R - 1), 2.0 * R * (P - 1)
-    vn = frf.var_noise[list(rows)]
+    vn = frf.vec("var_noise")[list(rows)]
     if d2 <= 4 or not np.all(vn > 0):
         return float("nan"), float("inf")
-    ratio = float(np.mean(frf.var_total[list(rows)] / vn))
+    ratio = float(np.mean(frf.vec("var_total")[list(rows)] / vn))
     mean = d2 / (d2 - 2)
     var = 2 * d2**2 * (d1 + d2 - 2) / (d1 * (d2 - 2) ** 2 * (d2 - 4))
     return ratio, float(mean + 4 * math.sqrt(var / frf.f.size))
@@ -73,7 +73,7 @@ def cost_validation(
     ----------
     frf : FRFData
     rows : sequence of int
-        Fitted FRF rows.
+        Fitted elements of vec(G) (:meth:`FRFData.vec_index`).
     weighting : Weighting
     Linv : ndarray, shape (F, ny, ny), complex
         Inverse Cholesky factors of the weighting covariances.
@@ -110,7 +110,8 @@ def cost_validation(
                 t_noise *= M / (M - ny_w)
         else:
             M = weighting.dof
-            t_noise = float(np.sum(frf.var_noise[rows] / frf.var_total[rows])) * (M - 1) / M
+            vn, vt = frf.vec("var_noise")[rows], frf.vec("var_total")[rows]
+            t_noise = float(np.sum(vn / vt)) * (M - 1) / M
         t_total = float(np.sum(np.real(np.einsum("fii->f", weighting.S_white))))
         share = min(1.0, max(0.0, 1.0 - t_noise / t_total)) if t_total > 0 else 0.0
     allowance = share * max(expected, 0.0)

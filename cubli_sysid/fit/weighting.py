@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cubli_sysid.edge.params import OUTPUTS
 from cubli_sysid.errors import CubliError
 from cubli_sysid.frf.data import FRFData
+from cubli_sysid.models import PlantModel
 
 #: Weightings accepted by :func:`fit_frf`.
 WEIGHTS: tuple[str, ...] = ("auto", "total", "noise")
@@ -49,27 +49,43 @@ class Weighting:
     note: str = ""
 
 
-def _select_outputs(frf: FRFData, outputs: Sequence[str] | None) -> list[int]:
+def _select_outputs(frf: FRFData, outputs: Sequence[str] | None,
+                    model: PlantModel) -> tuple[list[int], list[int], tuple[str, ...]]:
+    """The fitted elements: their vec(G) rows in the FRF and in the model, and names.
+
+    Every input of the FRF is fitted; ``outputs`` (default: every model output the FRF
+    has) chooses the rows. Element ``(o, j)`` is at ``i_o + ny j`` in the FRF's vec(G) and
+    at ``m_o + ny_model j`` in the model's.
+    """
     if outputs is None:
-        outputs = [o for o in frf.outputs if o in OUTPUTS]
+        outputs = [o for o in frf.outputs if o in model.outputs]
         if not outputs:
             raise CubliError(
                 f"the FRF has outputs {', '.join(frf.outputs)}; none is a model output "
-                f"({', '.join(OUTPUTS)})"
+                f"({', '.join(model.outputs)})"
             )
     outputs = list(outputs)
     if not outputs:
         raise CubliError("--outputs: no output given")
     for o in outputs:
-        if o not in OUTPUTS:
-            raise CubliError(f"--outputs: unknown output {o!r}; known: {', '.join(OUTPUTS)}")
+        if o not in model.outputs:
+            raise CubliError(f"--outputs: unknown output {o!r}; known: "
+                             f"{', '.join(model.outputs)}")
         if o not in frf.outputs:
             raise CubliError(
                 f"--outputs: {o!r} is not in the FRF; it has {', '.join(frf.outputs)}"
             )
     if len(set(outputs)) != len(outputs):
         raise CubliError("--outputs: output listed twice")
-    return [frf.outputs.index(o) for o in outputs]
+    if frf.nu != len(model.inputs):
+        raise CubliError(f"the FRF has {frf.nu} input(s), the {model.name} model "
+                         f"{len(model.inputs)}")
+    cols = range(frf.nu) if frf.nu == 1 else [model.inputs.index(i) for i in frf.inputs]
+    ny, nym = frf.ny, len(model.outputs)
+    rows = [frf.outputs.index(o) + ny * j for j in range(frf.nu) for o in outputs]
+    model_rows = [model.outputs.index(o) + nym * c for c in cols for o in outputs]
+    labels = frf.vec_labels
+    return rows, model_rows, tuple(labels[r] for r in rows)
 
 
 def _f_variance(M: int) -> float:
@@ -80,7 +96,7 @@ def _f_variance(M: int) -> float:
 
 
 def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> Weighting:
-    """Build the weighting of the cost for the FRF rows ``rows`` (see module docstring).
+    """Build the weighting of the cost for the vec(G) elements ``rows`` (module docstring).
 
     Raises
     ------
@@ -115,7 +131,7 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
                 f"({M_t} degrees of freedom); honest uncertainties need R >= 4. "
                 "Use --weight noise"
             )
-        sd = np.sqrt(frf.var_total[rows].T)  # (F, ny)
+        sd = np.sqrt(frf.vec("var_total")[rows].T)  # (F, ny)
         chol = np.zeros((F, ny, ny), dtype=complex)
         chol[:, np.arange(ny), np.arange(ny)] = sd
         Sw = S / (sd[:, :, None] * sd[:, None, :])
@@ -154,7 +170,7 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
         k = bad[0]
         raise CubliError(
             f"--weight noise: the noise covariance of outputs "
-            f"{', '.join(frf.outputs[r] for r in rows)} is singular at {frf.f[k]:g} Hz "
+            f"{', '.join(frf.vec_labels[r] for r in rows)} is singular at {frf.f[k]:g} Hz "
             f"(and {bad.size - 1} other line(s)); fit fewer outputs or use --weight total"
         )
     chol = np.linalg.cholesky(Cn) * d[:, :, None]
@@ -179,17 +195,21 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
 
 
 def _check_variances(frf: FRFData, rows: Sequence[int]) -> None:
-    for name, v in (("var_total", frf.var_total), ("var_noise", frf.var_noise)):
+    """Refuse zero or non-finite total variances and non-finite FRF values."""
+    labels = frf.vec_labels
+    for name in ("var_total", "var_noise"):
+        v = frf.vec(name)
         for r in rows:
             bad = np.flatnonzero(~(np.isfinite(v[r]) & (v[r] > 0)))
             if bad.size and name == "var_total":
                 raise CubliError(
-                    f"FRF {name} of {frf.outputs[r]} is zero or not finite at "
+                    f"FRF {name} of {labels[r]} is zero or not finite at "
                     f"{frf.f[bad[0]]:g} Hz ({bad.size} line(s)): cannot weight the fit"
                 )
+    G = frf.vec("G")
     for r in rows:
-        if not np.all(np.isfinite(frf.G[r])):
-            raise CubliError(f"FRF G of {frf.outputs[r]} has non-finite values")
+        if not np.all(np.isfinite(G[r])):
+            raise CubliError(f"FRF G of {labels[r]} has non-finite values")
 
 
 def bootstrap_total_weighting(

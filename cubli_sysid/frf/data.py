@@ -85,7 +85,11 @@ class DetectionData:
 
 @dataclass(frozen=True)
 class FRFData:
-    """An estimated FRF ``u -> outputs`` with its uncertainty (``/frf``, docs/frf-file.md).
+    """An estimated FRF from ``nu`` inputs to ``ny`` outputs with its uncertainty.
+
+    The file layout is ``/frf`` of docs/frf-file.md (schema version 2). An edge FRF is the
+    case ``nu = 1``. Covariances are of ``vec(G)`` at each line, column-major: element
+    ``(i, j)`` (output i, input j) is at index ``i + ny j``.
 
     Attributes
     ----------
@@ -98,30 +102,36 @@ class FRFData:
     periods : int
         P used per realization.
     outputs : tuple of str
-        Output names, in row order.
+        Output names, in row order (ny).
     lines : ndarray of int, shape (F,)
         DFT bins.
     f : ndarray, shape (F,)
         Frequencies [Hz].
-    G : ndarray, shape (ny, F), complex
-        FRF ``Y_R / U_R``.
-    var_total, var_noise : ndarray, shape (ny, F)
-        Total (noise + stochastic nonlinear distortion) and noise variance of G.
-    cov_total, cov_noise : ndarray, shape (F, ny, ny), complex
-        Full covariance matrices of the G column at each line.
-    U_R : ndarray, shape (F,), complex
-        Reference-aligned mean input spectrum.
-    Y_R : ndarray, shape (ny, F), complex
-        Reference-aligned mean output spectra.
-    G_realizations : ndarray, shape (R, ny, F), complex, optional
+    G : ndarray, shape (ny, nu, F), complex
+        FRF ``Y_R U_R^-1`` [output unit / input unit].
+    var_total, var_noise : ndarray, shape (ny, nu, F)
+        Total (noise + stochastic nonlinear distortion) and noise variance of each element.
+    cov_total, cov_noise : ndarray, shape (F, ny nu, ny nu), complex
+        Covariance of ``vec(G)`` at each line (column-major vec).
+    U_R : ndarray, shape (nu, nu, F), complex
+        Reference-aligned mean input spectra; column ``e`` is experiment ``e`` (one
+        experiment per input in an orthogonal multisine design; the edge has one).
+    Y_R : ndarray, shape (ny, nu, F), complex
+        Reference-aligned mean output spectra, column ``e`` experiment ``e``.
+    G_realizations : ndarray, shape (R, ny, nu, F), complex, optional
         The FRF of each realization.
-    input : str
-        Name of the input signal.
+    inputs : tuple of str
+        Input names, in column order (nu).
     quality : dict
         Data-quality facts (realization starts, dropped samples, warnings...).
     detection : DetectionData, optional
         Power and noise at the design's unexcited detection lines (only when the design
         has detection lines); see :func:`detection_from_spectra`.
+    spectra_cov_noise, spectra_cov_total : ndarray, shape (F, nu, nu + ny, nu + ny), optional
+        Noise and total covariance of the mean spectra ``Z_e = [U_R[:, e]; Y_R[:, e]]`` of
+        each experiment ``e`` (inputs first), as eqs. (27)-(29) estimate them; what a
+        sample maximum-likelihood cost weights its equation error with. None when the
+        file does not hold them (schema version 1).
     """
 
     fs: float
@@ -139,20 +149,83 @@ class FRFData:
     U_R: np.ndarray
     Y_R: np.ndarray
     G_realizations: np.ndarray | None = None
-    input: str = "u"
+    inputs: tuple[str, ...] = ("u",)
     quality: dict = field(default_factory=dict)
     detection: DetectionData | None = None
+    spectra_cov_noise: np.ndarray | None = None
+    spectra_cov_total: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "outputs", tuple(self.outputs))
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        ny, nu, F = len(self.outputs), len(self.inputs), np.shape(self.f)[0]
+        n = ny * nu
+        expect = {"G": (ny, nu, F), "var_total": (ny, nu, F), "var_noise": (ny, nu, F),
+                  "cov_total": (F, n, n), "cov_noise": (F, n, n), "U_R": (nu, nu, F),
+                  "Y_R": (ny, nu, F)}
+        if self.G_realizations is not None:
+            expect["G_realizations"] = (self.realizations, ny, nu, F)
+        for name in ("spectra_cov_noise", "spectra_cov_total"):
+            if getattr(self, name) is not None:
+                expect[name] = (F, nu, nu + ny, nu + ny)
+        for name, shape in expect.items():
+            got = np.shape(getattr(self, name))
+            if got != shape:
+                raise CubliError(f"FRF {name}: shape {got}, expected {shape} for {ny} "
+                                 f"output(s), {nu} input(s) and {F} line(s)")
+
+    @property
+    def ny(self) -> int:
+        """Number of outputs."""
+        return len(self.outputs)
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    @property
+    def input(self) -> str:
+        """The input of a single-input FRF (CubliError for several inputs)."""
+        if self.nu != 1:
+            raise CubliError(f"the FRF has {self.nu} inputs ({', '.join(self.inputs)}); "
+                             "name one")
+        return self.inputs[0]
 
     @property
     def var_nonlinear(self) -> np.ndarray:
-        """Stochastic nonlinear distortion variance ``var_total - var_noise`` (may be < 0)."""
+        """Stochastic nonlinear distortion variance ``var_total - var_noise`` (may be < 0),
+        shape (ny, nu, F)."""
         return self.var_total - self.var_noise
 
     @property
     def snr_db(self) -> np.ndarray:
-        """Per-line SNR ``10 log10(|G|^2 / var_total)`` [dB], shape (ny, F)."""
+        """Per-line SNR ``10 log10(|G|^2 / var_total)`` [dB], shape (ny, nu, F)."""
         with np.errstate(divide="ignore"):
             return 10 * np.log10(np.abs(self.G) ** 2 / self.var_total)
+
+    def vec_index(self, output: int, input: int = 0) -> int:
+        """Index of element ``(output, input)`` in ``vec(G)``: ``output + ny input``."""
+        return int(output) + self.ny * int(input)
+
+    def vec(self, name: str) -> np.ndarray:
+        """An element-wise array in ``vec(G)`` order, shape (..., ny nu, F).
+
+        Parameters
+        ----------
+        name : {"G", "var_total", "var_noise", "Y_R", "G_realizations"}
+            A field of shape (..., ny, nu, F); element ``(i, j)`` goes to row
+            ``i + ny j`` (:meth:`vec_index`), the order of ``cov_total``.
+        """
+        a = np.asarray(getattr(self, name))
+        return np.swapaxes(a, -2, -3).reshape(*a.shape[:-3], self.ny * self.nu, a.shape[-1])
+
+    @property
+    def vec_labels(self) -> tuple[str, ...]:
+        """Names of the ``vec(G)`` elements: the output (one input) or ``output/input``."""
+        if self.nu == 1:
+            return self.outputs
+        return tuple(f"{o}/{i}" for i in self.inputs for o in self.outputs)
 
     def output_index(self, name: str) -> int:
         """Row of output ``name`` (raises CubliError listing the outputs)."""
@@ -161,4 +234,13 @@ class FRFData:
         except ValueError:
             raise CubliError(
                 f"output {name!r} not in the FRF; it has {', '.join(self.outputs)}"
+            ) from None
+
+    def input_index(self, name: str) -> int:
+        """Column of input ``name`` (raises CubliError listing the inputs)."""
+        try:
+            return self.inputs.index(name)
+        except ValueError:
+            raise CubliError(
+                f"input {name!r} not in the FRF; it has {', '.join(self.inputs)}"
             ) from None

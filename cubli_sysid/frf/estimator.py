@@ -187,7 +187,9 @@ def frf_from_spectra(
 ) -> FRFData:
     """Eqs. (26)-(30) from aligned spectra ``Z`` of shape (R, P, 1 + ny, F).
 
-    Row 0 of the signal axis is the input U, rows 1.. are the outputs Y.
+    Row 0 of the signal axis is the input U, rows 1.. are the outputs Y. The result is the
+    single-input case (``nu = 1``) of :class:`FRFData`; ``C_n`` and ``C_t`` below are kept
+    as its ``spectra_cov_noise`` and ``spectra_cov_total``.
 
     Notes
     -----
@@ -232,9 +234,12 @@ def frf_from_spectra(
     lines = np.asarray(lines, dtype=np.int64)
     return FRFData(
         fs=float(fs), samples_per_period=int(N), realizations=int(R), periods=int(P),
-        outputs=tuple(outputs), lines=lines, f=lines * (fs / N), G=G, var_total=var_t,
-        var_noise=var_n, cov_total=cov_t, cov_noise=cov_n, U_R=U_R, Y_R=Y_R,
-        G_realizations=Zr[:, 1:] / Zr[:, :1], input=input, quality=dict(quality or {}),
+        outputs=tuple(outputs), lines=lines, f=lines * (fs / N), G=G[:, None],
+        var_total=var_t[:, None], var_noise=var_n[:, None], cov_total=cov_t, cov_noise=cov_n,
+        U_R=U_R[None, None], Y_R=Y_R[:, None],
+        G_realizations=(Zr[:, 1:] / Zr[:, :1])[:, :, None], inputs=(input,),
+        quality=dict(quality or {}), spectra_cov_noise=C_n[:, None],
+        spectra_cov_total=C_t[:, None],
     )
 
 

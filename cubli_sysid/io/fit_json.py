@@ -6,9 +6,9 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from cubli_sysid.edge.params import PARAM_INFO
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.result import SCHEMA, SCHEMA_VERSION, FitResult
+from cubli_sysid.models import MODELS
 
 # --------------------------------------------------------------------------- files
 
@@ -26,6 +26,8 @@ def write_fit_json(path: str | Path, result: FitResult, force: bool = False,
 
 def read_fit_json(path: str | Path) -> dict:
     """Read and check a fit JSON file; returns the document as a dict.
+
+    ``model_name`` names the model fitted (files without it are edge fits).
 
     Raises
     ------
@@ -52,8 +54,12 @@ def read_fit_json(path: str | Path) -> dict:
     params = doc["parameters"]
     if not isinstance(params, dict):
         raise CubliError(f"{p}: 'parameters' must be an object")
+    name = doc.get("model_name", "edge")
+    if not isinstance(name, str) or name not in MODELS:
+        raise CubliError(f"{p}: unknown model_name {name!r}; known: {', '.join(MODELS)}")
+    known = MODELS[name].param_info
     for name, entry in params.items():
-        if name not in PARAM_INFO:
+        if name not in known:
             raise CubliError(f"{p}: unknown parameter {name!r}")
         if not isinstance(entry, dict) or not isinstance(entry.get("value"), (int, float)):
             raise CubliError(f"{p}: parameter {name} has no numeric 'value'")

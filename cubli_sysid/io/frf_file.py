@@ -15,7 +15,13 @@ from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.frf.data import DetectionData, FRFData
 from cubli_sysid.io.files import atomic_output
 from cubli_sysid.io.h5safe import _attr, open_h5, read_array, safe_child
-from cubli_sysid.io.hdf5 import FRF_SCHEMA, SCHEMA_VERSION, _json_default, write_design_group
+from cubli_sysid.io.hdf5 import FRF_SCHEMA, _json_default, write_design_group
+
+#: Schema version of the FRF files written (1: single input, still read).
+FRF_SCHEMA_VERSION = 2
+
+#: Schema versions :func:`read_frf` reads.
+FRF_SCHEMA_VERSIONS = (1, 2)
 
 # --------------------------------------------------------------------------- FRF
 
@@ -26,7 +32,7 @@ def write_frf(path: str | Path, frf: FRFData, force: bool = False,
     with atomic_output(path, force=force, inputs=inputs) as tmp:
         with h5py.File(tmp, "w", track_order=True) as fh:
             fh.attrs["schema"] = FRF_SCHEMA
-            fh.attrs["schema_version"] = SCHEMA_VERSION
+            fh.attrs["schema_version"] = FRF_SCHEMA_VERSION
             fh.attrs["fs"] = frf.fs
             fh.attrs["tool_version"] = __version__
             if design is not None:
@@ -37,14 +43,15 @@ def write_frf(path: str | Path, frf: FRFData, force: bool = False,
             g.attrs["realizations"] = frf.realizations
             g.attrs["periods"] = frf.periods
             g.attrs["outputs"] = np.array(frf.outputs, dtype=h5py.string_dtype())
-            g.attrs["input"] = frf.input
+            g.attrs["inputs"] = np.array(frf.inputs, dtype=h5py.string_dtype())
             g.attrs["quality"] = json.dumps(frf.quality, sort_keys=True, default=_json_default)
             g.create_dataset("f", data=frf.f).attrs["unit"] = "Hz"
             g.create_dataset("lines", data=np.asarray(frf.lines, dtype=np.int64))
             for name in ("G", "var_total", "var_noise", "cov_total", "cov_noise", "U_R", "Y_R"):
                 g.create_dataset(name, data=getattr(frf, name))
-            if frf.G_realizations is not None:
-                g.create_dataset("G_realizations", data=frf.G_realizations)
+            for name in ("G_realizations", "spectra_cov_noise", "spectra_cov_total"):
+                if getattr(frf, name) is not None:
+                    g.create_dataset(name, data=getattr(frf, name))
             if frf.detection is not None:
                 det = frf.detection
                 dg = g.create_group("detection", track_order=True)
@@ -57,51 +64,100 @@ def write_frf(path: str | Path, frf: FRFData, force: bool = False,
 
 
 def read_frf(path: str | Path) -> FRFData:
-    """Read and validate the ``/frf`` group of an FRF file."""
+    """Read and validate the ``/frf`` group of an FRF file (schema version 1 or 2).
+
+    A version-1 file (single input, arrays without the input axis) is returned in the
+    version-2 shapes of :class:`FRFData` with ``nu = 1``; it has no spectra covariances.
+    """
     with open_h5(path, "FRF") as fh:
+        version = _attr(fh, "schema_version", int, required=False, default=1)
+        if version not in FRF_SCHEMA_VERSIONS:
+            raise CubliError(f"{path}: FRF schema_version {version}; this version of the "
+                             f"tool reads {', '.join(map(str, FRF_SCHEMA_VERSIONS))}")
         g = safe_child(fh, "frf", h5py.Group, required=False)
         if g is None:
             raise CubliError(f"{path}: no /frf group (is it an FRF file from 'estimate'?)")
-        fs = _attr(g, "fs", float)
-        N = _attr(g, "samples_per_period", int)
-        R = _attr(g, "realizations", int)
-        P = _attr(g, "periods", int)
-        outs = g.attrs.get("outputs")
-        if outs is None:
-            raise CubliError(f"{path}:/frf: missing attribute 'outputs'")
-        outputs = tuple(o.decode() if isinstance(o, bytes) else str(o) for o in np.atleast_1d(outs))
-        ny = len(outputs)
+        head = {"fs": _attr(g, "fs", float),
+                "samples_per_period": _attr(g, "samples_per_period", int),
+                "realizations": _attr(g, "realizations", int),
+                "periods": _attr(g, "periods", int)}
+        outputs = _names(path, g, "outputs")
+        if version == 1:
+            inputs = (_attr(g, "input", str, required=False, default="u"),)
+        else:
+            inputs = _names(path, g, "inputs")
         f = read_array(g, "f", ndim=1)
-        F = f.size
-        lines = read_array(g, "lines", ndim=1, kind="i", shape=(F,))
-        G = read_array(g, "G", ndim=2, kind="c", shape=(ny, F))
-        vt = read_array(g, "var_total", ndim=2, shape=(ny, F))
-        vn = read_array(g, "var_noise", ndim=2, shape=(ny, F))
-        ct = read_array(g, "cov_total", ndim=3, kind="c", shape=(F, ny, ny))
-        cn = read_array(g, "cov_noise", ndim=3, kind="c", shape=(F, ny, ny))
-        U_R = read_array(g, "U_R", ndim=1, kind="c", shape=(F,))
-        Y_R = read_array(g, "Y_R", ndim=2, kind="c", shape=(ny, F))
-        Gr = read_array(g, "G_realizations", ndim=3, kind="c", shape=(None, ny, F),
-                        required=False)
-        for name, arr in (("f", f), ("G", G), ("var_total", vt), ("var_noise", vn),
-                          ("U_R", U_R), ("Y_R", Y_R)):
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                col = np.argwhere(bad)[0][-1]
-                raise CubliError(
-                    f"{path}:/frf/{name}: {int(bad.sum())} non-finite (NaN/inf) value(s), "
-                    f"first at line {col} ({f[col] if np.isfinite(f[col]) else 'nan'} Hz); "
-                    "re-estimate the FRF")
-        inp = _attr(g, "input", str, required=False, default="u")
+        arrays = (_read_v1 if version == 1 else _read_v2)(g, len(outputs), len(inputs), f.size)
+        _check_finite(path, f, arrays)
         try:
             quality = json.loads(_attr(g, "quality", str, required=False, default="{}"))
         except json.JSONDecodeError:
             quality = {}
         detection = _read_detection(path, g)
-    return FRFData(fs=fs, samples_per_period=N, realizations=R, periods=P, outputs=outputs,
-                   lines=lines, f=f, G=G, var_total=vt, var_noise=vn, cov_total=ct,
-                   cov_noise=cn, U_R=U_R, Y_R=Y_R, G_realizations=Gr, input=inp,
-                   quality=quality, detection=detection)
+    try:
+        return FRFData(**head, outputs=outputs, inputs=inputs, f=f, quality=quality,
+                       detection=detection, **arrays)
+    except CubliError as exc:
+        raise CubliError(f"{path}:/frf: {exc}") from None
+
+
+def _names(path: str | Path, g: h5py.Group, attr: str) -> tuple[str, ...]:
+    """A string-array attribute of ``/frf`` (outputs, inputs) as a tuple."""
+    v = g.attrs.get(attr)
+    if v is None:
+        raise CubliError(f"{path}:/frf: missing attribute {attr!r}")
+    names = tuple(o.decode() if isinstance(o, bytes) else str(o) for o in np.atleast_1d(v))
+    if not names:
+        raise CubliError(f"{path}:/frf: attribute {attr!r} is empty")
+    return names
+
+
+def _read_v2(g: h5py.Group, ny: int, nu: int, F: int) -> dict:
+    """The arrays of a version-2 ``/frf`` group, shapes checked."""
+    n = ny * nu
+    a = {"lines": read_array(g, "lines", ndim=1, kind="i", shape=(F,))}
+    for name in ("G", "Y_R"):
+        a[name] = read_array(g, name, ndim=3, kind="c", shape=(ny, nu, F))
+    for name in ("var_total", "var_noise"):
+        a[name] = read_array(g, name, ndim=3, shape=(ny, nu, F))
+    for name in ("cov_total", "cov_noise"):
+        a[name] = read_array(g, name, ndim=3, kind="c", shape=(F, n, n))
+    a["U_R"] = read_array(g, "U_R", ndim=3, kind="c", shape=(nu, nu, F))
+    a["G_realizations"] = read_array(g, "G_realizations", ndim=4, kind="c",
+                                     shape=(None, ny, nu, F), required=False)
+    for name in ("spectra_cov_noise", "spectra_cov_total"):
+        a[name] = read_array(g, name, ndim=4, kind="c", shape=(F, nu, nu + ny, nu + ny),
+                             required=False)
+    return a
+
+
+def _read_v1(g: h5py.Group, ny: int, nu: int, F: int) -> dict:
+    """The arrays of a version-1 (single-input) ``/frf`` group, in version-2 shapes."""
+    a = {"lines": read_array(g, "lines", ndim=1, kind="i", shape=(F,))}
+    a["G"] = read_array(g, "G", ndim=2, kind="c", shape=(ny, F))[:, None]
+    a["Y_R"] = read_array(g, "Y_R", ndim=2, kind="c", shape=(ny, F))[:, None]
+    for name in ("var_total", "var_noise"):
+        a[name] = read_array(g, name, ndim=2, shape=(ny, F))[:, None]
+    for name in ("cov_total", "cov_noise"):
+        a[name] = read_array(g, name, ndim=3, kind="c", shape=(F, ny, ny))
+    a["U_R"] = read_array(g, "U_R", ndim=1, kind="c", shape=(F,))[None, None]
+    Gr = read_array(g, "G_realizations", ndim=3, kind="c", shape=(None, ny, F),
+                    required=False)
+    a["G_realizations"] = None if Gr is None else Gr[:, :, None]
+    return a
+
+
+def _check_finite(path: str | Path, f: np.ndarray, arrays: dict) -> None:
+    """Refuse non-finite frequencies, FRFs, variances or spectra, naming the first line."""
+    for name, arr in (("f", f), *((k, arrays[k]) for k in
+                                  ("G", "var_total", "var_noise", "U_R", "Y_R"))):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            col = np.argwhere(bad)[0][-1]
+            raise CubliError(
+                f"{path}:/frf/{name}: {int(bad.sum())} non-finite (NaN/inf) value(s), "
+                f"first at line {col} ({f[col] if np.isfinite(f[col]) else 'nan'} Hz); "
+                "re-estimate the FRF")
 
 
 def _read_detection(path: str | Path, g: h5py.Group) -> DetectionData | None:

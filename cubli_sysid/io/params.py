@@ -8,6 +8,10 @@ from pathlib import Path
 from cubli_sysid.corner.params import CornerParams, params3d_from_mapping
 from cubli_sysid.corner.tilt import ImuLayout, imu_layout_from_mapping
 from cubli_sysid.edge.params import EdgeParams, format_params, params_from_mapping
+from cubli_sysid.models import PlantModel
+
+#: Shipped nominal parameter file of each model (``data/params/``).
+NOMINAL_FILES: dict[str, str] = {"edge": "cubli-edge-nominal.toml"}
 
 
 def read_params(path: str | Path) -> EdgeParams:
@@ -91,3 +95,32 @@ def load_nominal_layout() -> ImuLayout:
     from cubli_sysid.io.params import nominal3d_path
 
     return read_imu_layout(nominal3d_path())
+
+
+def read_model_params(model: PlantModel, path: str | Path):
+    """Read a parameter file of ``model`` (its ``from_mapping`` validates the table)."""
+    from cubli_sysid.io.files import load_toml
+
+    return model.from_mapping(load_toml(path, "parameter file"), origin=str(path))
+
+
+def write_model_params(model: PlantModel, path: str | Path, params, description: str = "",
+                       sources: Mapping[str, str] | None = None, force: bool = False) -> Path:
+    """Write a parameter file of ``model`` atomically (refuses to replace one without
+    ``force``)."""
+    from cubli_sysid.io.files import atomic_output
+
+    with atomic_output(path, force=force) as tmp:
+        tmp.write_text(model.format(params, description, sources), encoding="utf-8")
+    return Path(path)
+
+
+def load_model_nominal(model: PlantModel):
+    """The nominal parameters of ``model``: its shipped file (:data:`NOMINAL_FILES`), or
+    the values in the code when it ships none."""
+    from cubli_sysid.io.files import data_path
+
+    name = NOMINAL_FILES.get(model.name)
+    if name is None:
+        return model.nominal
+    return read_model_params(model, data_path("params", name))

@@ -148,8 +148,8 @@ def build_report(
                                             if gm is not None else "")
                      + f"; phase; total over noise variance.{note}"),
             kind="frf",
-            data=dict(f=np.asarray(frf.f), G=frf.G[i], var_total=frf.var_total[i],
-                      var_noise=frf.var_noise[i], G_model=gm, output=name, unit=unit,
+            data=dict(f=np.asarray(frf.f), G=frf.G[i, 0], var_total=frf.var_total[i, 0],
+                      var_noise=frf.var_noise[i, 0], G_model=gm, output=name, unit=unit,
                       band=band, title=f"{frf.input} -> {name}{note}",
                       model_label="model (not fitted to this output)" if note
                       else "fitted model",

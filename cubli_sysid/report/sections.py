@@ -74,10 +74,10 @@ def _duration_rows(frf: FRFData, design: Design | None) -> list[tuple[str, str]]
 def _frf_stats_table(frf: FRFData, band) -> Table:
     rows = []
     for i, name in enumerate(frf.outputs):
-        vt, vn = frf.var_total[i], frf.var_noise[i]
+        vt, vn = frf.var_total[i, 0], frf.var_noise[i, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio_db = 10 * np.log10(vt / vn)
-        snr = frf.snr_db[i]
+        snr = frf.snr_db[i, 0]
         neg = int(np.sum(vt < vn))
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = vt / vn
@@ -303,7 +303,7 @@ def _detection_section(frf: FRFData) -> Section:
     table = Table("detection-ratios", "Detection lines: median power over noise",
                   ("signal", "odd lines [dB]", "odd count", "even lines [dB]", "even count"),
                   rows)
-    excited = {frf.input: frf.U_R} | {o: frf.Y_R[i] for i, o in enumerate(frf.outputs)}
+    excited = {frf.input: frf.U_R[0, 0]} | {o: frf.Y_R[i, 0] for i, o in enumerate(frf.outputs)}
     names = [s for s in det.signals if s in excited]
     plot = Plot(
         key="detection-levels", title="detection lines",

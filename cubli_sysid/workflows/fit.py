@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cubli_sysid.edge.params import PARAM_INFO
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.estimator import fit_frf
 from cubli_sysid.fit.result import FitResult
 from cubli_sysid.io.fit_json import write_fit_json
-from cubli_sysid.io.params import load_nominal, read_params, write_params
+from cubli_sysid.io.params import load_model_nominal, read_model_params, write_model_params
+from cubli_sysid.models import get_model, model_for
 
 
 def run_fit(
@@ -22,7 +22,12 @@ def run_fit(
     **kwargs: Any,
 ) -> FitResult:
     """Read an FRF file, fit it (:func:`fit_frf` keyword arguments), write the fit JSON
-    and optionally the fitted parameter file. Used by ``cubli-sysid fit``."""
+    and optionally the fitted parameter file. Used by ``cubli-sysid fit``.
+
+    The model is ``model`` (a name or :class:`cubli_sysid.models.PlantModel`) or the one
+    whose inputs and outputs the FRF has; ``params_path`` is a parameter file of it
+    (default its shipped nominal file).
+    """
     from cubli_sysid.io.files import (
         check_input_file,
         check_output_path,
@@ -40,16 +45,20 @@ def run_fit(
         check_output_path(params_out, force=force, inputs=inputs)
         if Path(params_out).resolve() == Path(out_path).resolve():
             raise CubliError("--params-out must differ from -o/--output")
-    start = read_params(params_path) if params_path else load_nominal()
     frf = read_frf(frf_path)
+    model = kwargs.pop("model", None)
+    model = get_model(model) if isinstance(model, str) else model
+    model = model_for(frf.inputs, frf.outputs) if model is None else model
+    start = (read_model_params(model, params_path) if params_path
+             else load_model_nominal(model))
     result = fit_frf(frf, start=start, nominal=start, frf_file=Path(frf_path).name,
-                     frf_sha256=sha256_file(frf_path), **kwargs)
+                     frf_sha256=sha256_file(frf_path), model=model, **kwargs)
     write_fit_json(out_path, result, force=force, inputs=inputs)
     if params_out is not None:
         desc = (f"fitted by cubli-sysid fit from {Path(frf_path).name} "
                 f"(free: {', '.join(result.free)}; verdict: {result.verdict})")
-        sources = {n: f"fit, std {result.std[n]:.3g} {PARAM_INFO[n].unit}"
+        sources = {n: f"fit, std {result.std[n]:.3g} {model.param_info[n].unit}"
                    for n in result.free}
-        write_params(params_out, result.params, description=desc, sources=sources,
-                            force=force)
+        write_model_params(model, params_out, result.params, description=desc,
+                           sources=sources, force=force)
     return result
