@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from cubli_sysid.errors import CubliError
 
 from ._common import out
+
+if TYPE_CHECKING:
+    from cubli_sysid.edge.simulation import SimResult
 
 
 def simulate(
@@ -91,6 +95,11 @@ def simulate(
         tilt_noise=tilt_noise, wheel_noise=wheel_noise, quantization=quantization,
         delay=delay, no_noise=no_noise, no_friction=no_friction, force=force,
     )
+    _print_edge_summary(result, output)
+
+
+def _print_edge_summary(result: SimResult, output: Path) -> None:
+    """Print what an edge simulation did (durations, plant, peaks, saturation)."""
     s = result.summary()
     p = result.plant
     out.print(f"simulated {s['realizations']} realization(s) x {s['samples_per_realization']} "

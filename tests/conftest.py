@@ -23,8 +23,8 @@ class CliResult:
 
 def run_cli(*args: str) -> CliResult:
     """Run the ``cubli-sysid`` command line in-process; returns exit code and output."""
-    from cli._common import err, out
-    from cli.main import main
+    from cubli_sysid.cli._common import err, out
+    from cubli_sysid.cli.main import main
 
     so, se = io.StringIO(), io.StringIO()
     old_out, old_err = out.file, err.file
@@ -49,8 +49,8 @@ def cli():
 @pytest.fixture(autouse=True)
 def _no_debug(monkeypatch):
     monkeypatch.delenv("CUBLI_SYSID_DEBUG", raising=False)
-    from cli._common import state
+    from cubli_sysid.cli._common import state
 
     state["debug"] = False
     yield
-    sys.modules.get("cli._common").state["debug"] = False
+    sys.modules.get("cubli_sysid.cli._common").state["debug"] = False

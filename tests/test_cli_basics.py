@@ -34,7 +34,7 @@ def _one_line_error(r, code: int = 2) -> str:
 @pytest.fixture
 def probe_app(monkeypatch):
     """Register a hidden ``probe`` command on the real app for this test only."""
-    from cli.main import app
+    from cubli_sysid.cli.main import app
 
     monkeypatch.setattr(app, "registered_commands", list(app.registered_commands))
 
@@ -66,7 +66,7 @@ def probe_app(monkeypatch):
 
 
 def test_help_lists_every_command(cli):
-    from cli.commands import COMMANDS
+    from cubli_sysid.cli.commands import COMMANDS
 
     r = cli("--help")
     assert r.code == 0 and r.stderr == ""
@@ -202,7 +202,7 @@ def test_success_path_of_probe(cli, probe_app, tmp_path):
 
 
 def test_no_command_is_a_stub_any_more():
-    from cli.commands import COMMANDS
+    from cubli_sysid.cli.commands import COMMANDS
 
     stubs = [name for name, func in COMMANDS
              if (func.__doc__ or "").startswith("Not yet available")

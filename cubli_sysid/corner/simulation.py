@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cubli_sysid.corner.control import lqr_corner
+from cubli_sysid.corner.control import CornerLQR, lqr_corner
 from cubli_sysid.corner.design import CornerDesign
 from cubli_sysid.corner.model import (
     _Scalar,
@@ -217,42 +217,133 @@ def simulate_corner(
     layout = ImuLayout() if layout is None else layout
     cparams = params if controller_params is None else controller_params
     fs = design.fs if design is not None else settings.fs
-    T = 1.0 / fs
-    n_lead = int(round(settings.lead_in * fs))
-    if design is None:
-        seg_len = [int(round(settings.duration * fs))]
-        seg_id = [(0, 0)]
-        r_all = np.zeros((seg_len[0], 3))
-    else:
-        seg_len = [design.samples_per_experiment] * (3 * design.realizations)
-        seg_id = [(r, e) for r in range(design.realizations) for e in range(3)]
-        per = design.r()  # (R, 3, 3, N)
-        reps = design.periods + design.transient_periods
-        r_all = np.concatenate(
-            [np.tile(per[r, e], (1, reps)).T for r, e in seg_id], axis=0)
-    n_log = int(sum(seg_len))
-    n = n_lead + n_log
-    if n_log < 1:
-        raise CubliError("corner simulation: nothing to log (duration * fs < 1)")
-    r_all = np.vstack([np.zeros((n_lead, 3)), r_all])
+    sched = _Schedule.build(design, settings, fs)
+    n = sched.r_all.shape[0]
 
     ctrl = lqr_corner(cparams, fs, integrator=settings.integrator)
     est = TiltEstimator.from_layout(layout)
-    filt = ComplementaryFilter(T, settings.tau_c, params.g0)
-    rng = np.random.default_rng(seed)
-    n_imu = layout.n
-    noise_acc = rng.standard_normal((n, n_imu, 3)) * settings.acc_noise
-    noise_gyro = rng.standard_normal((n, n_imu, 3)) * settings.gyro_noise
-    noise_ww = rng.standard_normal((n, 3)) * settings.wheel_noise
-    noise_u = rng.standard_normal((n, 3)) * settings.input_noise
-    acc_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.acc_bias))
-    gyro_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.gyro_bias))
-
+    noise = _CornerNoise.draw(np.random.default_rng(seed), n, layout, settings)
     phi_eq = corner_equilibrium(params)
     phi_init = phi_eq + np.radians([0.0, *settings.initial_offset_deg])
-    x = state_from_euler(phi_init, omega_w=settings.initial_omega_w)
+    x0 = state_from_euler(phi_init, omega_w=settings.initial_omega_w)
+    trace = _run_loop(params, ctrl, est, layout, settings, sched.r_all, noise, x0, fs)
+    realizations, truth, imu, info = _split_segments(trace, sched, design is not None, fs)
+
+    metadata = {
+        "mode": "corner",
+        "seed": int(seed),
+        "settings": dataclasses.asdict(settings),
+        "params": params.as_dict(),
+        "controller_params": cparams.as_dict(),
+        "controller": {"K": ctrl.K.tolist(), "K_i": ctrl.K_i.tolist(), "fs": fs,
+                       "integrator": ctrl.integrator,
+                       "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max())},
+        "equilibrium_deg": np.degrees(phi_eq).tolist(),
+        "controller_equilibrium_deg": np.degrees(ctrl.phi0).tolist(),
+        "max_tilt_deg": trace.max_tilt,
+        "saturated_fraction": trace.n_sat / n,
+        "tilt_noise_gain": est.noise_gain,
+        "samples_lead_in": sched.n_lead,
+    }
+    return CornerResult(fs, design, realizations, truth, imu, info, layout, metadata)
+
+
+@dataclass(frozen=True)
+class _Schedule:
+    """The logged segments of a corner run and the reference of every simulated sample.
+
+    ``seg_len`` and ``seg_id`` (realization, experiment) per segment; ``r_all``
+    (n_lead + sum(seg_len), 3): the references [A], zero in the unlogged lead-in.
+    """
+
+    seg_len: list[int]
+    seg_id: list[tuple[int, int]]
+    r_all: np.ndarray
+    n_lead: int
+
+    @classmethod
+    def build(cls, design: CornerDesign | None, settings: CornerSettings,
+              fs: float) -> _Schedule:
+        """One segment of ``settings.duration`` without a design, else one per experiment."""
+        n_lead = int(round(settings.lead_in * fs))
+        if design is None:
+            seg_len = [int(round(settings.duration * fs))]
+            seg_id = [(0, 0)]
+            r_all = np.zeros((seg_len[0], 3))
+        else:
+            seg_len = [design.samples_per_experiment] * (3 * design.realizations)
+            seg_id = [(r, e) for r in range(design.realizations) for e in range(3)]
+            per = design.r()  # (R, 3, 3, N)
+            reps = design.periods + design.transient_periods
+            r_all = np.concatenate(
+                [np.tile(per[r, e], (1, reps)).T for r, e in seg_id], axis=0)
+        n_log = int(sum(seg_len))
+        if n_log < 1:
+            raise CubliError("corner simulation: nothing to log (duration * fs < 1)")
+        r_all = np.vstack([np.zeros((n_lead, 3)), r_all])
+        return cls(seg_len, seg_id, r_all, n_lead)
+
+
+@dataclass(frozen=True)
+class _CornerNoise:
+    """Sensor and input noise of every sample, and the IMU biases in each sensor frame.
+
+    ``acc``, ``gyro`` (n, n_imu, 3) [m/s^2, rad/s]; ``ww``, ``u`` (n, 3) [rad/s, A];
+    ``acc_bias``, ``gyro_bias`` (n_imu, 3).
+    """
+
+    acc: np.ndarray
+    gyro: np.ndarray
+    ww: np.ndarray
+    u: np.ndarray
+    acc_bias: np.ndarray
+    gyro_bias: np.ndarray
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, n: int, layout: ImuLayout,
+             settings: CornerSettings) -> _CornerNoise:
+        """Draw the noise of ``n`` samples (in this order: acc, gyro, wheel, input)."""
+        n_imu = layout.n
+        noise_acc = rng.standard_normal((n, n_imu, 3)) * settings.acc_noise
+        noise_gyro = rng.standard_normal((n, n_imu, 3)) * settings.gyro_noise
+        noise_ww = rng.standard_normal((n, 3)) * settings.wheel_noise
+        noise_u = rng.standard_normal((n, 3)) * settings.input_noise
+        acc_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.acc_bias))
+        gyro_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.gyro_bias))
+        return cls(noise_acc, noise_gyro, noise_ww, noise_u, acc_bias_s, gyro_bias_s)
+
+
+@dataclass(frozen=True)
+class _CornerTrace:
+    """What the corner loop logged and went through, sample by sample.
+
+    ``log``: ``u``, ``omega_h``, ``omega_w`` (n, 3) as measured (``u`` saturated);
+    ``tilt`` (n, 2) estimated pitch and roll [rad]; ``true_x`` (n, 10) the true state;
+    ``imu_acc``, ``imu_gyro`` (n, n_imu, 3) or None; the largest tilt [deg] and the
+    number of saturated samples.
+    """
+
+    log: dict[str, np.ndarray]
+    tilt: np.ndarray
+    true_x: np.ndarray
+    imu_acc: np.ndarray | None
+    imu_gyro: np.ndarray | None
+    max_tilt: float
+    n_sat: int
+
+
+def _run_loop(params: CornerParams, ctrl: CornerLQR, est: TiltEstimator, layout: ImuLayout,
+              settings: CornerSettings, r_all: np.ndarray, noise: _CornerNoise,
+              x: np.ndarray, fs: float) -> _CornerTrace:
+    """Run the sampled corner LQR on the nonlinear plant from state ``x``; raise on a fall."""
+    n = r_all.shape[0]
+    T = 1.0 / fs
+    filt = ComplementaryFilter(T, settings.tau_c, params.g0)
+    n_imu = layout.n
     up = params.c / np.linalg.norm(params.c)  # centre-of-mass direction: "up" at rest
     cos_fall = math.cos(math.radians(settings.fall_angle_deg))
+    noise_acc, noise_gyro, noise_ww, noise_u = noise.acc, noise.gyro, noise.ww, noise.u
+    acc_bias_s, gyro_bias_s = noise.acc_bias, noise.gyro_bias
 
     log = {k: np.empty((n, 3)) for k in ("u", "omega_h", "omega_w")}
     log_tilt = np.empty((n, 2))
@@ -300,15 +391,24 @@ def simulate_corner(
             imu_acc[k], imu_gyro[k] = acc, gyro
         u_applied = u_sat + noise_u[k]
         x = rk4_step_fast(x, u_applied, params, T, settings.substeps, fast)
+    return _CornerTrace(log, log_tilt, true_x, imu_acc, imu_gyro, max_tilt, n_sat)
 
+
+def _split_segments(
+    trace: _CornerTrace, sched: _Schedule, with_reference: bool, fs: float,
+) -> tuple[list[dict], list[dict], list[dict] | None, list[dict]]:
+    """Cut the logged samples into segments: signals, truth, raw IMU (or None), info."""
+    log, log_tilt, true_x, r_all = trace.log, trace.tilt, trace.true_x, sched.r_all
+    T = 1.0 / fs
+    n = r_all.shape[0]
     eul = quat_to_euler(true_x[:, :4])
-    realizations, truth, imu, info = [], [], [] if settings.log_imu else None, []
-    start = n_lead
+    realizations, truth, imu, info = [], [], [] if trace.imu_acc is not None else None, []
+    start = sched.n_lead
     t_all = np.arange(n) * T
-    for (ri, ei), L in zip(seg_id, seg_len, strict=True):
+    for (ri, ei), L in zip(sched.seg_id, sched.seg_len, strict=True):
         sl = slice(start, start + L)
         sig: dict[str, np.ndarray] = {"t": t_all[sl].copy()}
-        if design is not None:
+        if with_reference:
             for i in range(3):
                 sig[f"r{i + 1}"] = r_all[sl, i].copy()
         for i in range(3):
@@ -326,25 +426,8 @@ def simulate_corner(
         realizations.append(sig)
         truth.append(tr)
         if imu is not None:
-            imu.append({"acc": imu_acc[sl].copy(), "gyro": imu_gyro[sl].copy()})
+            imu.append({"acc": trace.imu_acc[sl].copy(), "gyro": trace.imu_gyro[sl].copy()})
         info.append({"realization": ri, "experiment": ei, "start_sample": start,
                      "start_time": start * T})
         start += L
-
-    metadata = {
-        "mode": "corner",
-        "seed": int(seed),
-        "settings": dataclasses.asdict(settings),
-        "params": params.as_dict(),
-        "controller_params": cparams.as_dict(),
-        "controller": {"K": ctrl.K.tolist(), "K_i": ctrl.K_i.tolist(), "fs": fs,
-                       "integrator": ctrl.integrator,
-                       "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max())},
-        "equilibrium_deg": np.degrees(phi_eq).tolist(),
-        "controller_equilibrium_deg": np.degrees(phi0_c).tolist(),
-        "max_tilt_deg": max_tilt,
-        "saturated_fraction": n_sat / n,
-        "tilt_noise_gain": est.noise_gain,
-        "samples_lead_in": n_lead,
-    }
-    return CornerResult(fs, design, realizations, truth, imu, info, layout, metadata)
+    return realizations, truth, imu, info

@@ -133,30 +133,34 @@ def identifiability(
     if rank == len(names):
         message = f"identifiable: {', '.join(names)} (condition number {sv[0] / sv[-1]:.3g})"
     else:
-        scale = scaling_direction(params, names)
-        involved = [n for n in names if n in SCALE_GROUP]
-        in_span = False
-        if np.linalg.norm(scale) > 0:
-            u = scale / np.linalg.norm(scale)
-            in_span = np.linalg.norm(null @ u) > 1 - 1e-6
-        if in_span:
-            message = (
-                "not identifiable: multiplying K_m, C_w, Theta, Theta_w and the gravity "
-                f"moment mgl (through l_h) by one common factor leaves every transfer "
-                f"function unchanged, so {', '.join(involved)} cannot all be free; fix one "
-                "of them from an independent source (K_m from the motor datasheet, or "
-                "Theta, or l_h from a scale and a ruler), e.g. --fix K_m=0.0251"
-            )
-        else:
-            parts = []
-            for v in null:
-                big = np.abs(v) > 0.1 * np.abs(v).max()
-                parts.append(
-                    " + ".join(f"{v[j]:+.2f} d{names[j]}/{names[j]}" for j in np.flatnonzero(big))
-                )
-            message = (
-                "not identifiable: the FRF does not change along "
-                + "; ".join(parts)
-                + "; fix one of the parameters involved"
-            )
+        message = _invariance_message(params, names, null)
     return Identifiability(names, rank, sv, null, message)
+
+
+def _invariance_message(params: EdgeParams, names: tuple[str, ...], null: np.ndarray) -> str:
+    """Why ``names`` are not identifiable: the common scaling, or the null directions."""
+    scale = scaling_direction(params, names)
+    involved = [n for n in names if n in SCALE_GROUP]
+    in_span = False
+    if np.linalg.norm(scale) > 0:
+        u = scale / np.linalg.norm(scale)
+        in_span = np.linalg.norm(null @ u) > 1 - 1e-6
+    if in_span:
+        return (
+            "not identifiable: multiplying K_m, C_w, Theta, Theta_w and the gravity "
+            f"moment mgl (through l_h) by one common factor leaves every transfer "
+            f"function unchanged, so {', '.join(involved)} cannot all be free; fix one "
+            "of them from an independent source (K_m from the motor datasheet, or "
+            "Theta, or l_h from a scale and a ruler), e.g. --fix K_m=0.0251"
+        )
+    parts = []
+    for v in null:
+        big = np.abs(v) > 0.1 * np.abs(v).max()
+        parts.append(
+            " + ".join(f"{v[j]:+.2f} d{names[j]}/{names[j]}" for j in np.flatnonzero(big))
+        )
+    return (
+        "not identifiable: the FRF does not change along "
+        + "; ".join(parts)
+        + "; fix one of the parameters involved"
+    )

@@ -13,7 +13,7 @@ from cubli_sysid.edge.model import closed_loop_spectral_radius, linearize, split
 from cubli_sysid.edge.params import NOMINAL, EdgeParams
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
-from cubli_sysid.experiment import Experiment
+from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
 
 #: Default wheel Coulomb friction torque [N m] (24 mA of motor current; with the default
 #: noise the nonlinear variance of G2 shows about 5 dB above the noise at low lines, as in
@@ -502,9 +502,6 @@ def simulate_edge(
         The Cubli falls (``|theta_h| > settings.fall_limit``): the message names the
         realization and the time.
     """
-    from cubli_sysid import __version__
-    from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
-
     settings = SimSettings() if settings is None else settings
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise CubliError(f"seed must be an integer >= 0, got {seed!r}")
@@ -512,6 +509,57 @@ def simulate_edge(
     controller_params = NOMINAL if controller_params is None else controller_params
     plant_p = plant_params(params, settings)
     fs = design.fs
+    K = _stabilising_gain(plant_p, controller_params, settings, fs)
+    R = design.realizations
+    n_real = design.samples_per_realization
+    lead = int(round(settings.idle_before * fs))
+    tail = int(round(settings.idle_after * fs))
+    n = lead + n_real + tail
+
+    # reference of each block (R, n): zero in the idle parts
+    ref = np.zeros((n, R))
+    ref[lead:lead + n_real] = np.tile(design.r(), (1, design.periods
+                                                   + design.transient_periods)).T
+    noise = _SimNoise.draw(settings, seed, n, R)
+    loop = _run_loop(plant_p, K, settings, fs, ref, noise, lead)
+
+    blocks = []
+    for i in range(R):
+        blocks.append({
+            "r": ref[:, i].copy(),
+            "u": loop.ucmd[:, i].copy(),
+            "theta_h": loop.meas[:, 0, i].copy(),
+            "omega_h": loop.meas[:, 1, i].copy(),
+            "omega_w": loop.meas[:, 2, i].copy(),
+        })
+    reals = [{s: b[s][lead:lead + n_real].copy() for s in SIGNALS} for b in blocks]
+    block_offsets = np.arange(R, dtype=np.int64) * n
+    metadata = _edge_metadata(design, loop, plant_p, controller_params, K, settings, seed,
+                              lead, tail, block_offsets)
+    exp = Experiment(design=design, realizations=reals, fs=fs, units=dict(SIGNAL_UNITS),
+                     metadata=metadata)
+    return SimResult(
+        experiment=exp,
+        blocks=tuple(blocks),
+        lead=lead,
+        tail=tail,
+        block_offsets=block_offsets,
+        start_time_ns=settings.start_time_ns,
+        receive_delay_ns=noise.delay_ns.astype(np.int64),
+        states=np.ascontiguousarray(loop.states.transpose(2, 0, 1)),
+        applied=np.ascontiguousarray(loop.applied.T),
+        plant=plant_p,
+        controller=controller_params,
+        K=K,
+        substeps=len(loop.sched),
+        seed=seed,
+        settings=settings,
+    )
+
+
+def _stabilising_gain(plant_p: EdgeParams, controller_params: EdgeParams,
+                      settings: SimSettings, fs: float) -> np.ndarray:
+    """The LQR gain of ``controller_params``, refused unless it stabilises ``plant_p``."""
     T = 1.0 / fs
     if settings.receive_delay + settings.receive_jitter >= T:
         raise CubliError(
@@ -531,33 +579,73 @@ def simulate_edge(
             f"{plant_p.tau:g} s): the real Cubli would oscillate or fall; reduce the delay "
             "or the plant/controller mismatch"
         )
-    R = design.realizations
-    n_real = design.samples_per_realization
-    lead = int(round(settings.idle_before * fs))
-    tail = int(round(settings.idle_after * fs))
-    n = lead + n_real + tail
+    return K
 
-    # reference of each block (R, n): zero in the idle parts
-    ref = np.zeros((n, R))
-    ref[lead:lead + n_real] = np.tile(design.r(), (1, design.periods
-                                                   + design.transient_periods)).T
 
-    # random streams: initial state, process noise, measurement noise, log jitter
-    ss = np.random.SeedSequence(seed)
-    g_init, g_proc, g_meas, g_log = (np.random.default_rng(s) for s in ss.spawn(4))
-    w_proc = settings.input_noise * g_proc.standard_normal((n, R))
-    sig = np.array([settings.tilt_noise, settings.gyro_noise, settings.wheel_noise])
-    v_meas = sig[None, :, None] * g_meas.standard_normal((n, 3, R))
-    jitter = g_log.random((R, n, len(TOPICS)))
-    delay_ns = np.round((settings.receive_delay + settings.receive_jitter * jitter) * 1e9)
+@dataclass(frozen=True)
+class _SimNoise:
+    """Every random draw of one simulation, from four independent streams of the seed.
 
+    ``tilt0`` (R,) initial tilts [rad]; ``w_proc`` (n, R) input noise [A]; ``v_meas``
+    (n, 3, R) measurement noise; ``delay_ns`` (R, n, len(TOPICS)) receive delays [ns].
+    """
+
+    tilt0: np.ndarray
+    w_proc: np.ndarray
+    v_meas: np.ndarray
+    delay_ns: np.ndarray
+
+    @classmethod
+    def draw(cls, settings: SimSettings, seed: int, n: int, R: int) -> _SimNoise:
+        """Draw the noises of ``R`` blocks of ``n`` samples."""
+        # random streams: initial state, process noise, measurement noise, log jitter
+        ss = np.random.SeedSequence(seed)
+        g_init, g_proc, g_meas, g_log = (np.random.default_rng(s) for s in ss.spawn(4))
+        w_proc = settings.input_noise * g_proc.standard_normal((n, R))
+        sig = np.array([settings.tilt_noise, settings.gyro_noise, settings.wheel_noise])
+        v_meas = sig[None, :, None] * g_meas.standard_normal((n, 3, R))
+        jitter = g_log.random((R, n, len(TOPICS)))
+        delay_ns = np.round((settings.receive_delay + settings.receive_jitter * jitter) * 1e9)
+        tilt0 = settings.initial_tilt * g_init.standard_normal(R)
+        return cls(tilt0, w_proc, v_meas, delay_ns)
+
+
+@dataclass(frozen=True)
+class _LoopTrace:
+    """What the closed loop of :func:`_run_loop` went through, sample by sample.
+
+    ``states`` and ``meas`` (n, 3, R): true and measured states; ``ucmd`` (n, R): the
+    saturated command [A]; ``app`` (n + d + 1, R): ``app[j + d + 1]`` is the current
+    applied from sample ``j`` on (``d`` whole samples of delay); ``sched``: the RK4
+    sub-steps of a sample.
+    """
+
+    states: np.ndarray
+    meas: np.ndarray
+    ucmd: np.ndarray
+    app: np.ndarray
+    d: int
+    sched: list[tuple[float, int]]
+
+    @property
+    def applied(self) -> np.ndarray:
+        """Applied current of each sample (n, R) [A] (it acts ``tau`` later)."""
+        return self.app[self.d + 1:]
+
+
+def _run_loop(plant_p: EdgeParams, K: np.ndarray, settings: SimSettings, fs: float,
+              ref: np.ndarray, noise: _SimNoise, lead: int) -> _LoopTrace:
+    """Run the sampled LQR loop on the nonlinear plant for the references ``ref`` (n, R)."""
+    n, R = ref.shape
+    T = 1.0 / fs
     plant = _Plant.from_params(plant_p, settings.friction_eps)
     d, tau_f = split_delay(plant_p.tau, T)
     sched = _rk4_substeps(plant, T, tau_f, settings.substeps)
     early = any(which == 0 for _, which in sched)
     rk = _RK4(plant, R)
-    rk.X[0] = settings.initial_tilt * g_init.standard_normal(R)
+    rk.X[0] = noise.tilt0
     X, Bcol, step = rk.X, rk.B, rk.step
+    w_proc, v_meas = noise.w_proc, noise.v_meas
     i_max = plant_p.i_max
     q = settings.quantization
     limit = settings.fall_limit
@@ -587,23 +675,21 @@ def simulate_edge(
         if (k + 1) % check_every == 0 or k == n - 1:
             lo = max(0, k + 1 - check_every)
             _check_fall(states[lo:k + 1, 0], X, lo, lead, fs, limit)
+    return _LoopTrace(states, meas, ucmd, app, d, sched)
 
-    blocks = []
-    for i in range(R):
-        blocks.append({
-            "r": ref[:, i].copy(),
-            "u": ucmd[:, i].copy(),
-            "theta_h": meas[:, 0, i].copy(),
-            "omega_h": meas[:, 1, i].copy(),
-            "omega_w": meas[:, 2, i].copy(),
-        })
-    reals = [{s: b[s][lead:lead + n_real].copy() for s in SIGNALS} for b in blocks]
-    block_offsets = np.arange(R, dtype=np.int64) * n
-    start_ns = settings.start_time_ns
-    real_start_ns = _stamps_ns(start_ns, block_offsets + lead, fs).tolist()
+
+def _edge_metadata(design: Design, loop: _LoopTrace, plant_p: EdgeParams,
+                   controller_params: EdgeParams, K: np.ndarray, settings: SimSettings,
+                   seed: int, lead: int, tail: int, block_offsets: np.ndarray) -> dict:
+    """The experiment metadata of a simulation (truth, settings, integrator, timing)."""
+    from cubli_sysid import __version__
+
+    n_real = design.samples_per_realization
+    real_start_ns = _stamps_ns(settings.start_time_ns, block_offsets + lead, design.fs).tolist()
     steady = slice(lead + design.transient_periods * design.samples_per_period, lead + n_real)
-    c_eq = coulomb_equivalent_damping(states[steady, 2, :], plant_p.C_c, settings.friction_eps)
-    metadata = {
+    c_eq = coulomb_equivalent_damping(loop.states[steady, 2, :], plant_p.C_c,
+                                      settings.friction_eps)
+    return {
         "coulomb_equivalent_damping": c_eq,
         "true_params_linear": plant_p.replace(C_w=plant_p.C_w + c_eq, C_c=0.0).as_dict(),
         "source": "cubli-sysid simulate",
@@ -613,31 +699,12 @@ def simulate_edge(
         "true_params": plant_p.as_dict(),
         "controller_params": controller_params.as_dict(),
         "K": K.tolist(),
-        "integrator": (f"classical RK4, {len(sched)} sub-steps per sample, input held "
+        "integrator": (f"classical RK4, {len(loop.sched)} sub-steps per sample, input held "
                        "(zero-order hold) and delayed by tau"),
         "idle_before_samples": lead,
         "idle_after_samples": tail,
         "realization_start_ns": real_start_ns,
     }
-    exp = Experiment(design=design, realizations=reals, fs=fs, units=dict(SIGNAL_UNITS),
-                     metadata=metadata)
-    return SimResult(
-        experiment=exp,
-        blocks=tuple(blocks),
-        lead=lead,
-        tail=tail,
-        block_offsets=block_offsets,
-        start_time_ns=start_ns,
-        receive_delay_ns=delay_ns.astype(np.int64),
-        states=np.ascontiguousarray(states.transpose(2, 0, 1)),
-        applied=np.ascontiguousarray(app[d + 1:].T),
-        plant=plant_p,
-        controller=controller_params,
-        K=K,
-        substeps=len(sched),
-        seed=seed,
-        settings=settings,
-    )
 
 
 def _check_fall(theta: np.ndarray, X_next: np.ndarray, first: int, lead: int, fs: float,

@@ -107,6 +107,159 @@ def interpolate_amplitudes(
     return a
 
 
+@dataclass(frozen=True)
+class _DesignOptions:
+    """The options of :func:`design_multisine` once checked (N: samples a period, R, P, Pt).
+
+    ``f_band`` is ``(f_min, f_max, df)`` [Hz] as given; ``k_min``, ``k_max`` the DFT bins
+    of the band.
+    """
+
+    fs: float
+    N: int
+    k_min: int
+    k_max: int
+    R: int
+    P: int
+    Pt: int
+    seed: int
+    rms: float
+    lines: str
+    group_size: int
+    phases: str
+    f_band: tuple[float, float, float]
+    max_current: float
+
+    def record(self, r: np.ndarray, peaks: np.ndarray) -> dict:
+        """The design's record of the options and of its signal ``r`` (crest factors, peaks)."""
+        f_min, f_max, df = self.f_band
+        extra = {
+            "line_type": self.lines,
+            "phase_type": self.phases,
+            "f_min": f_min,
+            "f_max": f_max,
+            "df": df,
+            "rms": self.rms,
+            "max_current": self.max_current,
+            "crest_factors": crest_factor(r),
+            "peaks": peaks,
+        }
+        if self.lines == "random-odd":
+            extra["group_size"] = self.group_size
+        return extra
+
+
+def _check_options(
+    fs: float, f_min: float, f_max: float, df: float, realizations: int, periods: int,
+    transient_periods: int, rms: float, seed: int, lines: str, group_size: int | None,
+    phases: str, max_current: float | None,
+) -> _DesignOptions:
+    """Validate the options of :func:`design_multisine`; errors name the command-line option."""
+    N, k_min, k_max = band_bins(fs, f_min, f_max, df)
+    fs = float(fs)
+    R = _int_option("--realizations", realizations, 2)
+    P = _int_option("--periods", periods, 2)
+    Pt = _int_option("--transient-periods", transient_periods, 0)
+    if R > MAX_REALIZATIONS:
+        raise CubliError(f"--realizations {R} is more than {MAX_REALIZATIONS}, the most a "
+                         "design file holds")
+    total = R * (Pt + P) * N
+    if total > MAX_TOTAL_SAMPLES:
+        raise CubliError(
+            f"--realizations {R} x (--transient-periods {Pt} + --periods {P}) x {N} samples a "
+            f"period = {total:.3g} samples ({total / fs / 3600:.3g} h at {fs:g} Hz) is more "
+            f"than {MAX_TOTAL_SAMPLES:.0e}; lower --realizations or --periods")
+    seed = _int_option("--seed", seed, 0)
+    rms = _real_option("--rms", rms)
+    if rms <= 0:
+        raise CubliError(f"--rms must be > 0 A, got {rms:g}")
+    if lines not in LINE_TYPES:
+        raise CubliError(f"--lines must be one of {', '.join(LINE_TYPES)}, got {lines!r}")
+    if phases not in PHASE_TYPES:
+        raise CubliError(f"--phases must be one of {', '.join(PHASE_TYPES)}, got {phases!r}")
+    if lines == "random-odd":
+        group_size = _int_option("--group-size",
+                                 DEFAULT_GROUP_SIZE if group_size is None else group_size, 2)
+    elif group_size is not None:
+        raise CubliError(f"--group-size only applies to --lines random-odd (got --lines "
+                         f"{lines})")
+    else:
+        group_size = DEFAULT_GROUP_SIZE  # unused by the other line sets
+    if max_current is None:
+        max_current = DEFAULT_MAX_CURRENT
+    max_current = _real_option("--max-current", max_current)
+    if max_current <= 0:
+        raise CubliError(f"--max-current must be > 0 A, got {max_current:g}")
+    return _DesignOptions(fs, N, k_min, k_max, R, P, Pt, seed, rms, lines, group_size, phases,
+                          (float(f_min), float(f_max), float(df)), max_current)
+
+
+def _line_amplitudes(
+    amplitude_spectrum: AmplitudeSpectrum | tuple[np.ndarray, np.ndarray] | None,
+    f_lines: np.ndarray, rms: float,
+) -> tuple[np.ndarray, dict]:
+    """Amplitudes [A] of the lines for a signal of ``rms`` [A], and the record of their source."""
+    extra: dict = {}
+    if amplitude_spectrum is None:
+        shape = np.ones(f_lines.size)
+        extra["amplitude_source"] = "flat"
+    elif isinstance(amplitude_spectrum, AmplitudeSpectrum):
+        spec = amplitude_spectrum
+        name = spec.source if spec.source is not None else "amplitude_spectrum"
+        shape = interpolate_amplitudes(spec.f, spec.amplitude, f_lines, name)
+        extra["amplitude_source"] = Path(spec.source).name if spec.source else "array"
+        if spec.sha256 is not None:
+            extra["amplitude_sha256"] = spec.sha256
+    else:
+        try:
+            f_src, a_src = (np.asarray(v, dtype=float) for v in amplitude_spectrum)
+        except (TypeError, ValueError):
+            raise CubliError("amplitude_spectrum must be an AmplitudeSpectrum or (f, amplitude) "
+                             "arrays") \
+                from None
+        shape = interpolate_amplitudes(f_src, a_src, f_lines, "amplitude_spectrum")
+        extra["amplitude_source"] = "array"
+    return shape * (rms / math.sqrt(0.5 * float(np.sum(shape**2)))), extra
+
+
+#: Warning (and design-file record) of ``--phases schroeder`` with several realizations.
+_SCHROEDER_NOTE = ("--phases schroeder is deterministic: all realizations are the same signal, "
+                   "so the total variance cannot reveal nonlinear distortions")
+
+
+def _design_phases(
+    phases: str, excited: np.ndarray, amplitudes: np.ndarray, R: int, N: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Phases [rad] of the R realizations, shape (R, F), for ``--phases``."""
+    if phases == "schroeder":
+        return np.tile(schroeder_phases(amplitudes), (R, 1))
+    phi = rng.uniform(0.0, 2.0 * np.pi, size=(R, excited.size))
+    if phases == "minimized":
+        phi = minimize_crest_factor(excited, amplitudes, phi, N)
+    return phi
+
+
+def _check_peaks(r: np.ndarray, rms: float, max_current: float, phases: str) -> np.ndarray:
+    """Peak ``max |r|`` [A] of each realization; raise if one exceeds ``max_current``."""
+    peaks = np.max(np.abs(r), axis=-1)
+    worst = int(np.argmax(peaks))
+    if peaks[worst] > max_current:
+        # minimized phases reach a crest factor of about 1.4 (never below 1): suggest them
+        # only where they can help, and say which rms would fit otherwise
+        rms_fit = max_current / float(np.max(peaks / rms))  # the crest does not scale
+        step = 10.0 ** (math.floor(math.log10(rms_fit)) - 2)
+        rms_fit = math.floor(rms_fit / step) * step  # 3 digits, rounded down so it fits
+        hint = (f"lower --rms to at most {rms_fit:.3g} A"
+                + (" or use --phases minimized" if phases != "minimized"
+                   and rms * MINIMIZED_CREST <= max_current else ""))
+        raise CubliError(
+            f"the design's peak {peaks[worst]:.4g} A (realization {worst}) exceeds "
+            f"--max-current {max_current:g} A; {hint}"
+        )
+    return peaks
+
+
 def design_multisine(
     fs: float = 50.0,
     f_min: float = 0.1,
@@ -175,113 +328,25 @@ def design_multisine(
         For a bad argument (the message names the command-line option) or a design
         whose peak exceeds ``max_current``.
     """
-    N, k_min, k_max = band_bins(fs, f_min, f_max, df)
-    fs = float(fs)
-    R = _int_option("--realizations", realizations, 2)
-    P = _int_option("--periods", periods, 2)
-    Pt = _int_option("--transient-periods", transient_periods, 0)
-    if R > MAX_REALIZATIONS:
-        raise CubliError(f"--realizations {R} is more than {MAX_REALIZATIONS}, the most a "
-                         "design file holds")
-    total = R * (Pt + P) * N
-    if total > MAX_TOTAL_SAMPLES:
-        raise CubliError(
-            f"--realizations {R} x (--transient-periods {Pt} + --periods {P}) x {N} samples a "
-            f"period = {total:.3g} samples ({total / fs / 3600:.3g} h at {fs:g} Hz) is more "
-            f"than {MAX_TOTAL_SAMPLES:.0e}; lower --realizations or --periods")
-    seed = _int_option("--seed", seed, 0)
-    rms = _real_option("--rms", rms)
-    if rms <= 0:
-        raise CubliError(f"--rms must be > 0 A, got {rms:g}")
-    if lines not in LINE_TYPES:
-        raise CubliError(f"--lines must be one of {', '.join(LINE_TYPES)}, got {lines!r}")
-    if phases not in PHASE_TYPES:
-        raise CubliError(f"--phases must be one of {', '.join(PHASE_TYPES)}, got {phases!r}")
-    if lines == "random-odd":
-        group_size = _int_option("--group-size",
-                                 DEFAULT_GROUP_SIZE if group_size is None else group_size, 2)
-    elif group_size is not None:
-        raise CubliError(f"--group-size only applies to --lines random-odd (got --lines "
-                         f"{lines})")
-    else:
-        group_size = DEFAULT_GROUP_SIZE  # unused by the other line sets
-    if max_current is None:
-        max_current = DEFAULT_MAX_CURRENT
-    max_current = _real_option("--max-current", max_current)
-    if max_current <= 0:
-        raise CubliError(f"--max-current must be > 0 A, got {max_current:g}")
-
+    o = _check_options(fs, f_min, f_max, df, realizations, periods, transient_periods, rms,
+                       seed, lines, group_size, phases, max_current)
     rng_lines, rng_phases = (np.random.default_rng(s)
-                             for s in np.random.SeedSequence(seed).spawn(2))
-    excited, detection = select_lines(k_min, k_max, lines, group_size, rng_lines)
-    f_lines = excited * (fs / N)
+                             for s in np.random.SeedSequence(o.seed).spawn(2))
+    excited, detection = select_lines(o.k_min, o.k_max, lines, o.group_size, rng_lines)
+    f_lines = excited * (o.fs / o.N)
 
-    extra: dict = {}
-    if amplitude_spectrum is None:
-        shape = np.ones(excited.size)
-        extra["amplitude_source"] = "flat"
-    elif isinstance(amplitude_spectrum, AmplitudeSpectrum):
-        spec = amplitude_spectrum
-        name = spec.source if spec.source is not None else "amplitude_spectrum"
-        shape = interpolate_amplitudes(spec.f, spec.amplitude, f_lines, name)
-        extra["amplitude_source"] = Path(spec.source).name if spec.source else "array"
-        if spec.sha256 is not None:
-            extra["amplitude_sha256"] = spec.sha256
-    else:
-        try:
-            f_src, a_src = (np.asarray(v, dtype=float) for v in amplitude_spectrum)
-        except (TypeError, ValueError):
-            raise CubliError("amplitude_spectrum must be an AmplitudeSpectrum or (f, amplitude) "
-                             "arrays") \
-                from None
-        shape = interpolate_amplitudes(f_src, a_src, f_lines, "amplitude_spectrum")
-        extra["amplitude_source"] = "array"
-    amplitudes = shape * (rms / math.sqrt(0.5 * float(np.sum(shape**2))))
-
-    F = excited.size
+    amplitudes, extra = _line_amplitudes(amplitude_spectrum, f_lines, o.rms)
+    phi = _design_phases(phases, excited, amplitudes, o.R, o.N, rng_phases)
     if phases == "schroeder":
-        phi = np.tile(schroeder_phases(amplitudes), (R, 1))
-        text = ("--phases schroeder is deterministic: all realizations are the same signal, "
-                "so the total variance cannot reveal nonlinear distortions")
-        extra.setdefault("warnings", []).append(text)  # recorded in the design file too
-        warnings.warn(text, CubliWarning, stacklevel=2)
-    else:
-        phi = rng_phases.uniform(0.0, 2.0 * np.pi, size=(R, F))
-        if phases == "minimized":
-            phi = minimize_crest_factor(excited, amplitudes, phi, N)
+        extra.setdefault("warnings", []).append(_SCHROEDER_NOTE)  # in the design file too
+        warnings.warn(_SCHROEDER_NOTE, CubliWarning, stacklevel=2)
 
-    r = multisine(excited, amplitudes, phi, N)
-    peaks = np.max(np.abs(r), axis=-1)
-    worst = int(np.argmax(peaks))
-    if peaks[worst] > max_current:
-        # minimized phases reach a crest factor of about 1.4 (never below 1): suggest them
-        # only where they can help, and say which rms would fit otherwise
-        rms_fit = max_current / float(np.max(peaks / rms))  # the crest does not scale
-        step = 10.0 ** (math.floor(math.log10(rms_fit)) - 2)
-        rms_fit = math.floor(rms_fit / step) * step  # 3 digits, rounded down so it fits
-        hint = (f"lower --rms to at most {rms_fit:.3g} A"
-                + (" or use --phases minimized" if phases != "minimized"
-                   and rms * MINIMIZED_CREST <= max_current else ""))
-        raise CubliError(
-            f"the design's peak {peaks[worst]:.4g} A (realization {worst}) exceeds "
-            f"--max-current {max_current:g} A; {hint}"
-        )
-    extra.update({
-        "line_type": lines,
-        "phase_type": phases,
-        "f_min": float(f_min),
-        "f_max": float(f_max),
-        "df": float(df),
-        "rms": rms,
-        "max_current": max_current,
-        "crest_factors": crest_factor(r),
-        "peaks": peaks,
-    })
-    if lines == "random-odd":
-        extra["group_size"] = group_size
+    r = multisine(excited, amplitudes, phi, o.N)
+    peaks = _check_peaks(r, o.rms, o.max_current, phases)
+    extra.update(o.record(r, peaks))
     return Design(
-        fs=fs, samples_per_period=N, periods=P, transient_periods=Pt, lines=excited,
-        amplitudes=amplitudes, phases=phi, detection_lines=detection, seed=seed, extra=extra,
+        fs=o.fs, samples_per_period=o.N, periods=o.P, transient_periods=o.Pt, lines=excited,
+        amplitudes=amplitudes, phases=phi, detection_lines=detection, seed=o.seed, extra=extra,
     )
 
 

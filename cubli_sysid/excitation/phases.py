@@ -103,45 +103,63 @@ def minimize_crest_factor(
     ndarray, same shape as ``phases``
         Phases in ``[0, 2 pi)`` [rad].
     """
-    from scipy.optimize import minimize
-
     if not 0.0 < clip_level < 1.0:
         raise CubliError(f"clip_level must be between 0 and 1, got {clip_level}")
     lines = np.asarray(lines, dtype=np.int64)
     amplitudes = np.asarray(amplitudes, dtype=float)
     start = np.asarray(phases, dtype=float)
-    phi = np.atleast_2d(start).copy()
-    R = phi.shape[0]
-    best = phi.copy()
-    best_peak = np.max(np.abs(multisine(lines, amplitudes, phi, N)), axis=-1)
+    best = _BestPhases(lines, amplitudes, np.atleast_2d(start).copy(), N)
+    _clipping_stage(best, lines, amplitudes, N, int(clip_iterations), clip_level)
+    _lp_stage(best, lines, amplitudes, N, p_schedule, int(max_iterations))
+    out = np.mod(best.phases, 2.0 * np.pi)
+    return out.reshape(start.shape)
 
-    def keep(cand: np.ndarray, peak: np.ndarray) -> None:
-        better = peak < best_peak
-        best[better] = cand[better]
-        best_peak[better] = peak[better]
 
-    x = multisine(lines, amplitudes, phi, N)
-    for _ in range(int(clip_iterations)):
+class _BestPhases:
+    """Per realization, the phases of the lowest peak met so far (updated in place)."""
+
+    def __init__(self, lines: np.ndarray, amplitudes: np.ndarray, phi: np.ndarray,
+                 N: int) -> None:
+        self.phases = phi.copy()
+        self.peaks = np.max(np.abs(multisine(lines, amplitudes, phi, N)), axis=-1)
+
+    def keep(self, cand: np.ndarray, peak: np.ndarray) -> None:
+        """Take the rows of ``cand`` whose ``peak`` is lower than the best so far."""
+        better = peak < self.peaks
+        self.phases[better] = cand[better]
+        self.peaks[better] = peak[better]
+
+
+def _clipping_stage(best: _BestPhases, lines: np.ndarray, amplitudes: np.ndarray, N: int,
+                    iterations: int, clip_level: float) -> None:
+    """Stage 1 of :func:`minimize_crest_factor`: clip, keep the DFT phases, rebuild."""
+    x = multisine(lines, amplitudes, best.phases, N)
+    for _ in range(iterations):
         peak = np.max(np.abs(x), axis=-1, keepdims=True)
         level = clip_level * peak
         X = np.fft.rfft(np.clip(x, -level, level), axis=-1)
         phi = np.angle(X[:, lines]) + np.pi / 2
         x = multisine(lines, amplitudes, phi, N)
-        keep(phi, np.max(np.abs(x), axis=-1))
+        best.keep(phi, np.max(np.abs(x), axis=-1))
 
+
+def _lp_stage(best: _BestPhases, lines: np.ndarray, amplitudes: np.ndarray, N: int,
+              p_schedule: tuple[float, ...], max_iterations: int) -> None:
+    """Stage 2 of :func:`minimize_crest_factor`: CG on ``||x||_p`` for increasing ``p``."""
+    from scipy.optimize import minimize
+
+    R = best.phases.shape[0]
     for p in p_schedule:
 
         def fun(v: np.ndarray, p: float = float(p)) -> tuple[float, np.ndarray]:
             value, grad, peak, _ = _lp_objective(v, lines, amplitudes, N, R, p)
-            keep(v.reshape(R, -1), peak)
+            best.keep(v.reshape(R, -1), peak)
             return value, grad
 
-        res = minimize(fun, best.reshape(-1), jac=True, method="CG",
-                       options={"maxiter": int(max_iterations)})
+        res = minimize(fun, best.phases.reshape(-1), jac=True, method="CG",
+                       options={"maxiter": max_iterations})
         phi = res.x.reshape(R, -1)
-        keep(phi, np.max(np.abs(multisine(lines, amplitudes, phi, N)), axis=-1))
-    out = np.mod(best, 2.0 * np.pi)
-    return out.reshape(start.shape)
+        best.keep(phi, np.max(np.abs(multisine(lines, amplitudes, phi, N)), axis=-1))
 
 
 # --------------------------------------------------------------------------- the design

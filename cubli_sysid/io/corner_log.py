@@ -174,7 +174,6 @@ def write_corner_mcap(path: str | Path, result: CornerResult, force: bool = Fals
     """
     from mcap_ros2.writer import Writer
 
-    from cubli_sysid import __version__
     from cubli_sysid.io.files import atomic_output
     from cubli_sysid.io.mcap_ros2 import MSGDEFS
 
@@ -238,14 +237,21 @@ def write_corner_mcap(path: str | Path, result: CornerResult, force: bool = Fals
                                                         "z": float(a[2])},
                                 "linear_acceleration_covariance": none9,
                             }, st)
-            writer.add_metadata("cubli-sysid", {
-                "schema": "cubli-sysid/corner-log",
-                "tool_version": __version__,
-                "fs": repr(float(res.fs)),
-                "segments": json.dumps(res.info),
-                "metadata": json.dumps(res.metadata, sort_keys=True),
-                "imu_positions": json.dumps(res.layout.positions.tolist()),
-                "imu_rotations": json.dumps(res.layout.rotations.tolist()),
-            })
+            writer.add_metadata("cubli-sysid", _corner_mcap_metadata(res))
             writer.finish()
     return Path(path)
+
+
+def _corner_mcap_metadata(res: CornerResult) -> dict[str, str]:
+    """The ``cubli-sysid`` MCAP metadata record of a corner log (strings, JSON inside)."""
+    from cubli_sysid import __version__
+
+    return {
+        "schema": "cubli-sysid/corner-log",
+        "tool_version": __version__,
+        "fs": repr(float(res.fs)),
+        "segments": json.dumps(res.info),
+        "metadata": json.dumps(res.metadata, sort_keys=True),
+        "imu_positions": json.dumps(res.layout.positions.tolist()),
+        "imu_rotations": json.dumps(res.layout.rotations.tolist()),
+    }

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,6 +126,49 @@ def place_on_grid(
     T = 1.0 / fs
     gap = 25 * T if gap is None else float(gap)
     names = list(raw)
+    _check_signals(raw, fs, source)
+    log = _SortedLog.of(raw)
+    segments: list[Segment] = []
+    facts: dict = {"dropped": {}, "duplicates": {}, "jitter": {}, "segments": [],
+                   "trimmed": {}}
+    for a, b in _pause_edges(log.tt, gap):
+        sel = {s: (log.tt[s] > a) & (log.tt[s] <= b) for s in names}
+        if any(not m.any() for m in sel.values()):
+            missing = [s for s in names if not sel[s].any()][0]
+            facts.setdefault("skipped_segments", []).append(
+                {"t": float(a + log.t_ref * 1e-9), "missing": missing})
+            continue
+        ts = {s: log.tt[s][sel[s]] for s in names}
+        vs = {s: log.vals[s][sel[s]] for s in names}
+        phase, n = _grid_indices(raw, ts, T, facts["jitter"])
+        lo = max(int(n[s].min()) for s in names)
+        hi = min(int(n[s].max()) for s in names)
+        if hi - lo < 1:
+            continue
+        t_of = _times_since_start(phase, lo, T)
+        seg_sig: dict[str, np.ndarray] = {}
+        for s in names:
+            binned = _Binned.of(n[s], vs[s], lo, hi)
+            if binned.trimmed:
+                facts["trimmed"][s] = facts["trimmed"].get(s, 0) + binned.trimmed
+            _record_bad_samples(facts, s, binned, t_of)
+            _check_tolerance(facts, s, raw[s].topic, max_dropped, source)
+            seg_sig[s] = binned.repaired()
+        t0 = float(phase + lo * T + log.t_ref * 1e-9)
+        seg_source = _segment_source(raw[names[0]], log.fidx[names[0]], sel[names[0]], source)
+        segments.append(Segment(seg_sig, t0, seg_source))
+        facts["segments"].append({"t0": t0, "samples": hi - lo + 1, "source": seg_source})
+    for _s, j in facts["jitter"].items():
+        j["mean"] = j.pop("sum") / max(j.pop("count"), 1)
+    if not segments:
+        raise CubliError(f"{source}: no stretch of log where all signals "
+                         f"({', '.join(names)}) were recorded together")
+    return segments, facts
+
+
+def _check_signals(raw: Mapping[str, RawSignal], fs: float, source: str) -> None:
+    """Refuse empty or non-finite signals and signals logged at a rate other than ``fs``."""
+    names = list(raw)
     for s in names:
         r = raw[s]
         if r.values.size == 0:
@@ -145,108 +188,152 @@ def place_on_grid(
                     f"{source}: signal {s} (topic {raw[s].topic}) is sampled every "
                     f"{1e3 * med:.3f} ms ({1 / med:.4g} Hz) but the design's fs is {fs:g} Hz; "
                     "wrong design file or logging rate?")
-    t_ref = min(int(raw[s].t_ns.min()) for s in names)
-    tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
-    vals, fidx = {}, {}
-    for s in names:
-        o = np.argsort(tt[s], kind="stable")
-        tt[s] = tt[s][o]
-        vals[s] = raw[s].values[o]
-        fi = raw[s].file_index
-        fidx[s] = fi[o] if fi is not None else None
+
+
+@dataclass(frozen=True)
+class _SortedLog:
+    """Every signal's samples in time order, times counted from the log's first message.
+
+    ``t_ref`` [ns] is the earliest message; ``tt[s]`` times [s] since then, ``vals[s]`` the
+    values and ``fidx[s]`` the file index of each sample (None for a single file).
+    """
+
+    t_ref: int
+    tt: dict[str, np.ndarray]
+    vals: dict[str, np.ndarray]
+    fidx: dict[str, np.ndarray | None]
+
+    @classmethod
+    def of(cls, raw: Mapping[str, RawSignal]) -> _SortedLog:
+        """Sort each signal of ``raw`` by time (stable, so duplicates keep their order)."""
+        names = list(raw)
+        t_ref = min(int(raw[s].t_ns.min()) for s in names)
+        tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
+        vals, fidx = {}, {}
+        for s in names:
+            o = np.argsort(tt[s], kind="stable")
+            tt[s] = tt[s][o]
+            vals[s] = raw[s].values[o]
+            fi = raw[s].file_index
+            fidx[s] = fi[o] if fi is not None else None
+        return cls(t_ref, tt, vals, fidx)
+
+
+def _pause_edges(tt: dict[str, np.ndarray], gap: float) -> list[tuple[float, float]]:
+    """Time intervals ``(a, b]`` [s] between logging pauses longer than ``gap`` [s]."""
     pooled = np.sort(np.concatenate(list(tt.values())))
     breaks = np.flatnonzero(np.diff(pooled) > gap)
     edges = np.concatenate([[pooled[0] - 1.0], pooled[breaks] + gap / 2, [pooled[-1] + 1.0]])
-    segments: list[Segment] = []
-    facts: dict = {"dropped": {}, "duplicates": {}, "jitter": {}, "segments": [],
-                   "trimmed": {}}
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        sel = {s: (tt[s] > a) & (tt[s] <= b) for s in names}
-        if any(not m.any() for m in sel.values()):
-            missing = [s for s in names if not sel[s].any()][0]
-            facts.setdefault("skipped_segments", []).append(
-                {"t": float(a + t_ref * 1e-9), "missing": missing})
-            continue
-        ts = {s: tt[s][sel[s]] for s in names}
-        vs = {s: vals[s][sel[s]] for s in names}
-        stamped = [s for s in names if not raw[s].headerless]
-        if stamped:
-            phase = _circ_phase(np.concatenate([ts[s] for s in stamped]), T)
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def _grid_indices(raw: Mapping[str, RawSignal], ts: dict[str, np.ndarray], T: float,
+                  jitter: dict) -> tuple[float, dict[str, np.ndarray]]:
+    """Grid phase [s] of a segment and each sample's grid index; adds to the ``jitter`` facts.
+
+    Header stamps are rounded to the nearest instant; receive times (headerless) are
+    floored, their delay after the instant recorded as jitter.
+    """
+    names = list(raw)
+    stamped = [s for s in names if not raw[s].headerless]
+    if stamped:
+        phase = _circ_phase(np.concatenate([ts[s] for s in stamped]), T)
+    else:
+        phase = _headerless_phase([ts[s] for s in names], T)
+    n: dict[str, np.ndarray] = {}
+    for s in names:
+        if raw[s].headerless:
+            n[s] = np.floor((ts[s] - phase) / T + 1e-7).astype(np.int64)
+            delay = ts[s] - (phase + n[s] * T)
+            j = jitter.setdefault(s, {"min": np.inf, "max": -np.inf, "sum": 0.0, "count": 0})
+            j["min"] = min(j["min"], float(delay.min()))
+            j["max"] = max(j["max"], float(delay.max()))
+            j["sum"] += float(delay.sum())
+            j["count"] += int(delay.size)
         else:
-            phase = _headerless_phase([ts[s] for s in names], T)
-        n: dict[str, np.ndarray] = {}
-        for s in names:
-            if raw[s].headerless:
-                n[s] = np.floor((ts[s] - phase) / T + 1e-7).astype(np.int64)
-                delay = ts[s] - (phase + n[s] * T)
-                j = facts["jitter"].setdefault(s, {"min": np.inf, "max": -np.inf,
-                                                   "sum": 0.0, "count": 0})
-                j["min"] = min(j["min"], float(delay.min()))
-                j["max"] = max(j["max"], float(delay.max()))
-                j["sum"] += float(delay.sum())
-                j["count"] += int(delay.size)
-            else:
-                n[s] = np.round((ts[s] - phase) / T).astype(np.int64)
-        lo = max(int(n[s].min()) for s in names)
-        hi = min(int(n[s].max()) for s in names)
-        if hi - lo < 1:
-            continue
+            n[s] = np.round((ts[s] - phase) / T).astype(np.int64)
+    return phase, n
+
+
+@dataclass(frozen=True)
+class _Binned:
+    """One signal's samples put on a segment's grid ``lo..hi``, before any repair.
+
+    ``x`` holds the last value at each instant (NaN where none arrived), ``count`` the
+    messages per instant; ``dup``, ``conflict`` and ``drop`` are instants with several
+    messages, with several differing values and with none; ``trimmed`` counts the
+    samples outside ``lo..hi``.
+    """
+
+    x: np.ndarray
+    count: np.ndarray
+    dup: np.ndarray
+    conflict: np.ndarray
+    drop: np.ndarray
+    trimmed: int
+
+    @classmethod
+    def of(cls, n: np.ndarray, values: np.ndarray, lo: int, hi: int) -> _Binned:
+        """Bin samples with grid indices ``n`` onto ``lo..hi``."""
         L = hi - lo + 1
-        seg_sig: dict[str, np.ndarray] = {}
-        for s in names:
-            keep = (n[s] >= lo) & (n[s] <= hi)
-            trimmed = int((~keep).sum())
-            if trimmed:
-                facts["trimmed"][s] = facts["trimmed"].get(s, 0) + trimmed
-            k = n[s][keep] - lo
-            v = vs[s][keep]
-            cnt = np.bincount(k, minlength=L)
-            x = np.full(L, np.nan)
-            x[k] = v  # the last of duplicates wins
-            first = np.full(L, np.nan)
-            first[k[::-1]] = v[::-1]  # the first wins
-            dup = np.flatnonzero(cnt > 1)
-            conflict = dup[first[dup] != x[dup]]
-            drop = np.flatnonzero(cnt == 0)
-            t_of = _times_since_start(phase, lo, T)
-            if dup.size:
-                d = facts["duplicates"].setdefault(s, {"count": 0, "conflicting": 0,
-                                                       "times": []})
-                d["count"] += int((cnt[dup] - 1).sum())
-                d["conflicting"] += int(conflict.size)
-                d["times"] += t_of(dup)
-            if drop.size:
-                d = facts["dropped"].setdefault(s, {"count": 0, "times": []})
-                d["count"] += int(drop.size)
-                d["times"] += t_of(drop)
-            nbad = (facts["dropped"].get(s, {}).get("count", 0)
-                    + facts["duplicates"].get(s, {}).get("conflicting", 0))
-            if nbad > max_dropped:
-                times = (facts["dropped"].get(s, {}).get("times", [])
-                         + facts["duplicates"].get(s, {}).get("times", []))
-                tl = ", ".join(f"{t:.3f}" for t in sorted(times)[:5])
-                raise CubliError(
-                    f"{source}: signal {s} (topic {raw[s].topic}): "
-                    f"{facts['dropped'].get(s, {}).get('count', 0)} dropped and "
-                    f"{facts['duplicates'].get(s, {}).get('conflicting', 0)} conflicting "
-                    f"duplicate sample(s) at t = {tl} s after the log start; the tolerance "
-                    f"is {max_dropped} "
-                    "(--max-dropped)")
-            if drop.size:
-                good = np.flatnonzero(cnt > 0)
-                x[drop] = np.interp(drop, good, x[good])
-            seg_sig[s] = x
-        t0 = float(phase + lo * T + t_ref * 1e-9)
-        seg_source = source
-        s0 = names[0]
-        if fidx[s0] is not None and raw[s0].files:
-            used = np.unique(fidx[s0][sel[s0]])
-            seg_source = ", ".join(raw[s0].files[i] for i in used)
-        segments.append(Segment(seg_sig, t0, seg_source))
-        facts["segments"].append({"t0": t0, "samples": L, "source": seg_source})
-    for _s, j in facts["jitter"].items():
-        j["mean"] = j.pop("sum") / max(j.pop("count"), 1)
-    if not segments:
-        raise CubliError(f"{source}: no stretch of log where all signals "
-                         f"({', '.join(names)}) were recorded together")
-    return segments, facts
+        keep = (n >= lo) & (n <= hi)
+        trimmed = int((~keep).sum())
+        k = n[keep] - lo
+        v = values[keep]
+        cnt = np.bincount(k, minlength=L)
+        x = np.full(L, np.nan)
+        x[k] = v  # the last of duplicates wins
+        first = np.full(L, np.nan)
+        first[k[::-1]] = v[::-1]  # the first wins
+        dup = np.flatnonzero(cnt > 1)
+        conflict = dup[first[dup] != x[dup]]
+        drop = np.flatnonzero(cnt == 0)
+        return cls(x, cnt, dup, conflict, drop, trimmed)
+
+    def repaired(self) -> np.ndarray:
+        """``x`` with the dropped instants linearly interpolated (``x`` itself if none)."""
+        x = self.x
+        if self.drop.size:
+            good = np.flatnonzero(self.count > 0)
+            x[self.drop] = np.interp(self.drop, good, x[good])
+        return x
+
+
+def _record_bad_samples(facts: dict, s: str, binned: _Binned,
+                        t_of: Callable[[np.ndarray], list[float]]) -> None:
+    """Add a segment's duplicates and drops of signal ``s`` to the ``facts``."""
+    if binned.dup.size:
+        d = facts["duplicates"].setdefault(s, {"count": 0, "conflicting": 0, "times": []})
+        d["count"] += int((binned.count[binned.dup] - 1).sum())
+        d["conflicting"] += int(binned.conflict.size)
+        d["times"] += t_of(binned.dup)
+    if binned.drop.size:
+        d = facts["dropped"].setdefault(s, {"count": 0, "times": []})
+        d["count"] += int(binned.drop.size)
+        d["times"] += t_of(binned.drop)
+
+
+def _check_tolerance(facts: dict, s: str, topic: str, max_dropped: int, source: str) -> None:
+    """Raise if signal ``s`` has more dropped + conflicting samples so far than tolerated."""
+    nbad = (facts["dropped"].get(s, {}).get("count", 0)
+            + facts["duplicates"].get(s, {}).get("conflicting", 0))
+    if nbad > max_dropped:
+        times = (facts["dropped"].get(s, {}).get("times", [])
+                 + facts["duplicates"].get(s, {}).get("times", []))
+        tl = ", ".join(f"{t:.3f}" for t in sorted(times)[:5])
+        raise CubliError(
+            f"{source}: signal {s} (topic {topic}): "
+            f"{facts['dropped'].get(s, {}).get('count', 0)} dropped and "
+            f"{facts['duplicates'].get(s, {}).get('conflicting', 0)} conflicting "
+            f"duplicate sample(s) at t = {tl} s after the log start; the tolerance "
+            f"is {max_dropped} "
+            "(--max-dropped)")
+
+
+def _segment_source(r: RawSignal, fidx: np.ndarray | None, sel: np.ndarray,
+                    source: str) -> str:
+    """The file name(s) a segment's samples ``sel`` of signal ``r`` came from."""
+    if fidx is not None and r.files:
+        used = np.unique(fidx[sel])
+        return ", ".join(r.files[i] for i in used)
+    return source

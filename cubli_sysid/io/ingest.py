@@ -246,7 +246,6 @@ def load_experiment(
         ``duplicates``, ``jitter``, ``segments``, ``transient`` and ``warnings``.
     """
     from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
-    from cubli_sysid.io.hdf5 import read_design, read_experiment
 
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -256,6 +255,46 @@ def load_experiment(
     outputs = tuple(outputs) if outputs is not None else ("theta_h", "omega_h", "omega_w")
     names = tuple(dict.fromkeys((reference, input, *outputs)))
     kinds = [log_kind(p) for p in paths]
+    dsg = _resolve_design(design, paths, kinds)
+    chmap = _as_chmap(channels)
+    pieces = _read_pieces(paths, kinds, dsg, chmap, names, max_dropped, gap)
+    matches = find_realizations(pieces.segments, dsg, reference)
+    reals, transient, warn_list = _cut_realizations(pieces, matches, dsg, names, input,
+                                                    outputs, reference)
+    quality: dict = {
+        "realizations": [m.as_dict() for m in matches],
+        "transient": transient,
+        "transient_threshold": TRANSIENT_THRESHOLD,
+        "dropped": {}, "duplicates": {}, "jitter": {}, "segments": [], "trimmed": {},
+        "max_dropped": int(max_dropped),
+        "logs": [p.name for p in paths],
+    }
+    for f in pieces.facts:
+        for key in ("dropped", "duplicates", "jitter", "trimmed"):
+            for s, v in f[key].items():
+                quality[key][s] = v
+        quality["segments"] += f["segments"]
+    for s, v in quality["dropped"].items():
+        warn_list.append(f"signal {s}: {v['count']} dropped sample(s) interpolated (within "
+                         f"--max-dropped {max_dropped})")
+    for s, v in quality["duplicates"].items():
+        if v.get("conflicting"):
+            warn_list.append(f"signal {s}: {v['conflicting']} conflicting duplicate sample(s) "
+                             "(the last value of each was kept)")
+    quality["warnings"] = warn_list
+    if warn:
+        for w in warn_list:
+            warnings.warn(w, CubliWarning, stacklevel=2)
+    units = {s: SIGNAL_UNITS.get(s, "") for s in names}
+    meta = {"quality": quality, "source_metadata": pieces.experiment_meta}
+    return Experiment(dsg, reals, dsg.fs, units, meta)
+
+
+def _resolve_design(design: Design | str | Path | None, paths: list[Path],
+                    kinds: list[str]) -> Design:
+    """The design given, else that of the first experiment file among the logs."""
+    from cubli_sysid.io.hdf5 import read_design
+
     dsg = _as_design(design)
     if dsg is None:
         exp_files = [p for p, k in zip(paths, kinds, strict=True) if k == "experiment"]
@@ -263,7 +302,14 @@ def load_experiment(
             raise CubliError("--design is required for MCAP and foreign HDF5 logs "
                              "(a design, experiment or FRF file)")
         dsg = read_design(exp_files[0])
-    chmap = _as_chmap(channels)
+    return dsg
+
+
+def _read_pieces(paths: list[Path], kinds: list[str], dsg: Design, chmap: ChannelMap | None,
+                 names: tuple[str, ...], max_dropped: int, gap: float | None) -> _Pieces:
+    """Read every log: experiment files as they are, the others placed on the grid."""
+    from cubli_sysid.io.hdf5 import read_experiment
+
     pieces = _Pieces()
     mcaps = [p for p, k in zip(paths, kinds, strict=True) if k == "mcap"]
     for p, k in zip(paths, kinds, strict=True):
@@ -294,7 +340,14 @@ def load_experiment(
         # name each segment after the file(s) it came from
         pieces.segments += segs
         pieces.facts.append(facts)
-    matches = find_realizations(pieces.segments, dsg, reference)
+    return pieces
+
+
+def _cut_realizations(
+    pieces: _Pieces, matches: list[Match], dsg: Design, names: tuple[str, ...], input: str,
+    outputs: Sequence[str], reference: str,
+) -> tuple[list[dict[str, np.ndarray]], list[dict], list[str]]:
+    """Each matched realization's samples, its transient check and the warnings so far."""
     L = dsg.samples_per_realization
     reals = []
     warn_list: list[str] = []
@@ -315,33 +368,7 @@ def load_experiment(
             warn_list.append(
                 f"realization {m.realization}: logged {reference} is {m.gain:.4f} times the "
                 "design's reference (check the channel scale)")
-    quality: dict = {
-        "realizations": [m.as_dict() for m in matches],
-        "transient": transient,
-        "transient_threshold": TRANSIENT_THRESHOLD,
-        "dropped": {}, "duplicates": {}, "jitter": {}, "segments": [], "trimmed": {},
-        "max_dropped": int(max_dropped),
-        "logs": [p.name for p in paths],
-    }
-    for f in pieces.facts:
-        for key in ("dropped", "duplicates", "jitter", "trimmed"):
-            for s, v in f[key].items():
-                quality[key][s] = v
-        quality["segments"] += f["segments"]
-    for s, v in quality["dropped"].items():
-        warn_list.append(f"signal {s}: {v['count']} dropped sample(s) interpolated (within "
-                         f"--max-dropped {max_dropped})")
-    for s, v in quality["duplicates"].items():
-        if v.get("conflicting"):
-            warn_list.append(f"signal {s}: {v['conflicting']} conflicting duplicate sample(s) "
-                             "(the last value of each was kept)")
-    quality["warnings"] = warn_list
-    if warn:
-        for w in warn_list:
-            warnings.warn(w, CubliWarning, stacklevel=2)
-    units = {s: SIGNAL_UNITS.get(s, "") for s in names}
-    meta = {"quality": quality, "source_metadata": pieces.experiment_meta}
-    return Experiment(dsg, reals, dsg.fs, units, meta)
+    return reals, transient, warn_list
 
 
 # --------------------------------------------------------------------------- streaming

@@ -337,9 +337,8 @@ def _read_file(path: Path, plans: dict[str, list], out: dict[str, list]) -> None
                 mm.release()
 
 
-def _read_mapped(path: Path, summ: Any, mm: memoryview, size: int, plans: dict,
-                 out: dict) -> None:
-    # channels of the wanted topics, with their decoding plan
+def _wanted_channels(summ: Any, plans: dict) -> dict[int, tuple[dict, str, list]]:
+    """Channels of the wanted topics: their message definitions, schema name and plan."""
     chans: dict[int, tuple[dict, str, list]] = {}
     for cid, ch in summ.channels.items():
         if ch.topic not in plans:
@@ -355,25 +354,35 @@ def _read_mapped(path: Path, summ: Any, mm: memoryview, size: int, plans: dict,
     topics = [summ.channels[cid].topic for cid in chans]
     if len(set(topics)) != len(topics):
         raise _Unsupported("several channels on one topic")  # stock interleaves them
+    return chans
+
+
+def _chunk_bytes(mm: memoryview, o: int, size: int) -> bytes:
+    """The decompressed records of the chunk at file offset ``o`` (CRC checked)."""
+    if o + 9 > size or mm[o] != _OP_CHUNK:
+        raise _Unsupported("chunk offset")
+    (_st, _en, usize, crc, clen) = struct.unpack_from("<QQQII", mm, o + 9)
+    p = o + 9 + 32
+    comp = bytes(mm[p:p + clen]).decode("utf-8", "replace")
+    p += clen
+    (dlen,) = struct.unpack_from("<Q", mm, p)
+    p += 8
+    if p + dlen > size:
+        raise _Unsupported("truncated chunk")
+    return _decompress(comp, mm[p:p + dlen], usize, crc)
+
+
+def _read_mapped(path: Path, summ: Any, mm: memoryview, size: int, plans: dict,
+                 out: dict) -> None:
+    """Append the (times, values) of every planned signal of one mapped file to ``out``."""
+    chans = _wanted_channels(summ, plans)
     counts = summ.statistics.channel_message_counts
     seen = dict.fromkeys(chans, 0)
     for ci in sorted(summ.chunk_indexes, key=lambda c: c.chunk_start_offset):
         want = [cid for cid in chans if cid in ci.message_index_offsets]
         if not want:
             continue
-        o = ci.chunk_start_offset
-        if o + 9 > size or mm[o] != _OP_CHUNK:
-            raise _Unsupported("chunk offset")
-        (_st, _en, usize, crc, clen) = struct.unpack_from("<QQQII", mm, o + 9)
-        p = o + 9 + 32
-        comp = bytes(mm[p:p + clen]).decode("utf-8", "replace")
-        p += clen
-        (dlen,) = struct.unpack_from("<Q", mm, p)
-        p += 8
-        if p + dlen > size:
-            raise _Unsupported("truncated chunk")
-        data = _decompress(comp, mm[p:p + dlen], usize, crc)
-        buf = np.frombuffer(data, dtype=np.uint8)
+        buf = np.frombuffer(_chunk_bytes(mm, ci.chunk_start_offset, size), dtype=np.uint8)
         for cid in want:
             defs, sname, sigs = chans[cid]
             offs = _message_offsets(mm, ci.message_index_offsets[cid], cid)

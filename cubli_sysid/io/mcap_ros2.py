@@ -26,10 +26,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cubli_sysid.io.files import atomic_output
+
+if TYPE_CHECKING:
+    from cubli_sysid.edge.simulation import SimResult
 
 # ROS 2 message definitions (field lists of the ROS 2 interfaces packages; without the
 # comments of the originals).
@@ -120,7 +124,6 @@ def write_ros2_mcap(path: str | Path, sim_result, force: bool = False,
     """
     from mcap_ros2.writer import Writer
 
-    from cubli_sysid import __version__
     from cubli_sysid.edge.simulation import TOPICS
 
     res = sim_result
@@ -162,23 +165,29 @@ def write_ros2_mcap(path: str | Path, sim_result, force: bool = False,
                                              log_time=lt[j], publish_time=lt[j],
                                              sequence=seq[topic])
                         seq[topic] += 1
-            meta = res.experiment.metadata
-            writer.add_metadata("cubli-sysid", {
-                "schema": "cubli-sysid/simulated-log",
-                "tool_version": __version__,
-                "fs": repr(float(res.fs)),
-                "seed": str(res.seed),
-                "realizations": str(len(res.blocks)),
-                "samples_per_realization": str(res.experiment.design.samples_per_realization),
-                "idle_before_samples": str(res.lead),
-                "idle_after_samples": str(res.tail),
-                "realization_start_ns": json.dumps(res.realization_start_ns.tolist()),
-                "settings": json.dumps(meta.get("settings", {}), sort_keys=True),
-                "true_params": json.dumps(meta.get("true_params", {}), sort_keys=True),
-                "controller_params": json.dumps(meta.get("controller_params", {}),
-                                                sort_keys=True),
-                "units": json.dumps({"r": "A", "u": "A", "theta_h": "rad",
-                                     "omega_h": "rad/s", "omega_w": "rad/s"}),
-            })
+            writer.add_metadata("cubli-sysid", _log_metadata(res))
             writer.finish()
     return Path(path)
+
+
+def _log_metadata(res: SimResult) -> dict[str, str]:
+    """The ``cubli-sysid`` MCAP metadata record of a simulated log (strings, JSON inside)."""
+    from cubli_sysid import __version__
+
+    meta = res.experiment.metadata
+    return {
+        "schema": "cubli-sysid/simulated-log",
+        "tool_version": __version__,
+        "fs": repr(float(res.fs)),
+        "seed": str(res.seed),
+        "realizations": str(len(res.blocks)),
+        "samples_per_realization": str(res.experiment.design.samples_per_realization),
+        "idle_before_samples": str(res.lead),
+        "idle_after_samples": str(res.tail),
+        "realization_start_ns": json.dumps(res.realization_start_ns.tolist()),
+        "settings": json.dumps(meta.get("settings", {}), sort_keys=True),
+        "true_params": json.dumps(meta.get("true_params", {}), sort_keys=True),
+        "controller_params": json.dumps(meta.get("controller_params", {}), sort_keys=True),
+        "units": json.dumps({"r": "A", "u": "A", "theta_h": "rad",
+                             "omega_h": "rad/s", "omega_w": "rad/s"}),
+    }

@@ -81,22 +81,44 @@ def build_report(
         if not set(np.asarray(frf.lines).tolist()) <= set(design.lines.tolist()):
             warns.append("the FRF has lines the design does not excite")
     warns += _quality_warnings(frf.quality)
+    exp_paras, exp_tables = _experiment_parts(frf, design, fit, band)
+    G_model, fit_outputs = _model_of_fit(fit, frf, warns)
+    frf_section = _frf_section(frf, band, G_model, fit_outputs)
+    time_section = _time_section(frf, design, experiment, time_data, realization)
+    if time_section is None:
+        exp_paras.append("No time-domain data: the FRF file holds none and no experiment "
+                         "file was given (--experiment).")
+    sections = [Section("experiment", "Experiment summary", tuple(exp_paras),
+                        tuple(exp_tables)), frf_section]
+    if frf.detection is not None:
+        sections.append(_detection_section(frf))
+    if time_section is not None:
+        sections.append(time_section)
+    if fit is not None:
+        sections.append(_fit_section(fit, experiment, warns))
+    sections.append(_reproducibility_section(sources, design, experiment, fit, warns))
+    if title is None:
+        title = f"cubli-sysid report: {', '.join(frf.outputs)}"
+    return ReportContent(title, tuple(sections), tuple(dict.fromkeys(warns)))
 
-    # ---- experiment summary
-    exp_paras = [
+
+def _experiment_parts(frf: FRFData, design: Design | None, fit: Mapping | None,
+                      band) -> tuple[list[str], list[Table]]:
+    """Paragraphs and tables of the experiment summary."""
+    paras = [
         f"FRF from {frf.input} to {', '.join(frf.outputs)} at {frf.f.size} lines, estimated "
         f"from R = {frf.realizations} realizations of P = {frf.periods} periods "
         "(paper eqs. 26-30).",
     ]
     if band is not None:
-        exp_paras.append(
+        paras.append(
             f"SNR is 10 log10(|G|^2 / var_total). 'Lines in {int(100 * RATIO_BAND_COVERAGE)} % "
             "range' counts lines whose total-over-noise variance ratio lies where it would "
             f"fall {int(100 * RATIO_BAND_COVERAGE)} % of the time without nonlinear "
             "distortion (see the frequency-response section).")
     if fit is None:
-        exp_paras.append("No fit was given: the report covers the FRF alone.")
-    exp_tables = [
+        paras.append("No fit was given: the report covers the FRF alone.")
+    tables = [
         Table("design", "Excitation design", ("quantity", "value"),
               tuple(_design_rows(frf, design))),
         Table("durations", "Durations", ("quantity", "value"),
@@ -106,27 +128,34 @@ def build_report(
     if frf.quality:
         real_table = _realization_table(frf.quality)
         if real_table is not None:
-            exp_tables.append(real_table)
-        exp_tables.append(Table("quality", "Data quality", ("item", "value"),
-                                tuple(_quality_rows(frf.quality))))
+            tables.append(real_table)
+        tables.append(Table("quality", "Data quality", ("item", "value"),
+                            tuple(_quality_rows(frf.quality))))
     else:
-        exp_paras.append("The FRF file records no data-quality facts.")
+        paras.append("The FRF file records no data-quality facts.")
+    return paras, tables
 
-    # ---- model
-    G_model: dict[str, np.ndarray] = {}
-    fit_outputs: list[str] = []
-    if fit is not None:
-        G_model = model_frf(fit, frf)
-        fit_outputs = [str(o) for o in fit.get("outputs", []) or []]
-        lines = fit.get("lines")
-        if isinstance(lines, list) and sorted(int(x) for x in lines) != sorted(
-                np.asarray(frf.lines).tolist()):
-            warns.append("the fit was made on other lines than this FRF has")
-        for o in fit_outputs:
-            if o not in frf.outputs:
-                warns.append(f"the fit used output {o!r}, which this FRF does not have")
 
-    # ---- Fig. 8 per output
+def _model_of_fit(fit: Mapping | None, frf: FRFData,
+                  warns: list[str]) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The fitted model's FRF per output and the fitted outputs; mismatches go to ``warns``."""
+    if fit is None:
+        return {}, []
+    G_model = model_frf(fit, frf)
+    fit_outputs = [str(o) for o in fit.get("outputs", []) or []]
+    lines = fit.get("lines")
+    if isinstance(lines, list) and sorted(int(x) for x in lines) != sorted(
+            np.asarray(frf.lines).tolist()):
+        warns.append("the fit was made on other lines than this FRF has")
+    for o in fit_outputs:
+        if o not in frf.outputs:
+            warns.append(f"the fit used output {o!r}, which this FRF does not have")
+    return G_model, fit_outputs
+
+
+def _frf_section(frf: FRFData, band, G_model: Mapping[str, np.ndarray],
+                 fit_outputs: Sequence[str]) -> Section:
+    """Paper Fig. 8 for each output, with the fitted model where there is one."""
     ratio_txt = ("" if band is None else
                  f" The grey band is the {int(100 * RATIO_BAND_COVERAGE)} % range of the ratio "
                  f"if there were no nonlinear distortion (F distribution with "
@@ -156,7 +185,7 @@ def build_report(
                       band_label=f"{int(100 * RATIO_BAND_COVERAGE)} % range if there were no "
                                  "nonlinear distortion"),
         ))
-    frf_section = Section(
+    return Section(
         "frf", "Frequency response (paper Fig. 8)",
         paragraphs=("Per output: the magnitude of the measured FRF with its total and noise "
                     "standard deviations (the gap between them is the stochastic nonlinear "
@@ -168,98 +197,92 @@ def build_report(
         plots=tuple(frf_plots),
     )
 
-    # ---- time domain
-    sections = []
+
+def _time_section(frf: FRFData, design: Design | None, experiment,
+                  time_data: Mapping[str, np.ndarray] | None, realization: int
+                  ) -> Section | None:
+    """The time-domain view of one realization (None without time data)."""
+    from cubli_sysid.experiment import SIGNAL_UNITS
+
     t_signals = None
     if experiment is not None:
         k = min(max(realization, 0), len(experiment.realizations) - 1)
         t_signals, t_units, t_label = (experiment.realizations[k], experiment.units,
                                        f"realization {k}")
     elif time_data is not None:
-        from cubli_sysid.experiment import SIGNAL_UNITS
-
         t_signals, t_units, t_label = time_data, SIGNAL_UNITS, "realization 0"
-    if t_signals:
-        from cubli_sysid.experiment import SIGNAL_UNITS
+    if not t_signals:
+        return None
+    order = [s for s in SIGNAL_UNITS if s in t_signals] + \
+            [s for s in t_signals if s not in SIGNAL_UNITS]
+    n = len(next(iter(t_signals.values())))
+    fs = frf.fs
+    trans = (design.transient_periods * design.samples_per_period / fs
+             if design is not None else None)
+    time_plot = Plot(
+        key="time", title=f"time domain, {t_label}",
+        caption=(f"Time signals of {t_label} at fs = {_num(fs)} Hz; the shaded span is "
+                 "the transient periods (dropped by the estimator), thin lines mark "
+                 "periods."),
+        kind="time",
+        data=dict(t=np.arange(n) / fs, signals={s: t_signals[s] for s in order},
+                  units={s: t_units.get(s, "") for s in order}, transient_end=trans,
+                  period=frf.samples_per_period / fs,
+                  title=f"time domain, {t_label}"),
+    )
+    return Section("time", "Time domain", plots=(time_plot,))
 
-        order = [s for s in SIGNAL_UNITS if s in t_signals] + \
-                [s for s in t_signals if s not in SIGNAL_UNITS]
-        n = len(next(iter(t_signals.values())))
-        fs = frf.fs
-        trans = (design.transient_periods * design.samples_per_period / fs
-                 if design is not None else None)
-        time_plot = Plot(
-            key="time", title=f"time domain, {t_label}",
-            caption=(f"Time signals of {t_label} at fs = {_num(fs)} Hz; the shaded span is "
-                     "the transient periods (dropped by the estimator), thin lines mark "
-                     "periods."),
-            kind="time",
-            data=dict(t=np.arange(n) / fs, signals={s: t_signals[s] for s in order},
-                      units={s: t_units.get(s, "") for s in order}, transient_end=trans,
-                      period=frf.samples_per_period / fs,
-                      title=f"time domain, {t_label}"),
-        )
-        sections_time = Section("time", "Time domain", plots=(time_plot,))
-    else:
-        sections_time = None
-        exp_paras.append("No time-domain data: the FRF file holds none and no experiment "
-                         "file was given (--experiment).")
 
-    sections.append(Section("experiment", "Experiment summary", tuple(exp_paras),
-                            tuple(exp_tables)))
-    sections.append(frf_section)
-    if frf.detection is not None:
-        sections.append(_detection_section(frf))
-    if sections_time is not None:
-        sections.append(sections_time)
-
-    # ---- fit
+def _fit_section(fit: Mapping, experiment, warns: list[str]) -> Section:
+    """Parameter table, cost verdict and correlation; fit problems go to ``warns``."""
     truth = _truth(experiment)
-    if fit is not None:
-        cost_table, verdict_text = _cost_table(fit)
-        fit_paras = [verdict_text]
-        if not fit.get("converged", True):
-            warns.append("the fit did not converge: "
-                         f"{_value_text(fit.get('message', 'no message'))}")
-        within = bool((fit.get("validation") or {}).get("within_nonlinear"))
-        if str(fit.get("verdict", "")).lower() == "model error" and not within:
-            warns.append("cost validation: model error (the cost is far above its "
-                         "expectation for a correct model)")
-        for w in fit.get("warnings") or []:
-            warns.append(f"fit: {_value_text(w)}")
-        if t95_text := _t95_text(fit):
-            fit_paras.append(t95_text)
-        if truth:
-            fit_paras.append("The experiment records the simulator's true parameters; they "
-                             "are shown beside the estimates.")
-        linear = _linear_truth(experiment, truth)
-        if linear:
-            fit_paras.append(
-                "The simulated wheel has Coulomb friction, which no linear model holds. The "
-                "best linear approximation sees it as extra viscous friction, its Bussgang "
-                "gain E[T_c omega_w]/E[omega_w^2] over the recorded wheel speeds: the "
-                "'linear truth' column has C_w = "
-                f"{_num(linear.get('C_w'))} N m s/rad. Bussgang's gain is exact for a static "
-                "nonlinearity with a Gaussian input in open loop; inside the balancing loop it "
-                "is an approximation of the best linear model (good to a few per cent), so "
-                "read that column's z-scores with this in mind.")
-        plots_fit = []
-        corr = fit.get("correlation") or {}
-        names = list(corr.get("names", []) or [])
-        if names:
-            plots_fit.append(Plot(
-                key="correlation", title="parameter correlation",
-                caption="Correlation matrix of the free parameters' estimates.",
-                kind="correlation",
-                data=dict(names=names, matrix=np.asarray(corr["matrix"], dtype=float)),
-            ))
-        else:
-            fit_paras.append("The fit has no correlation matrix (fewer than one free "
-                             "parameter or not recorded).")
-        sections.append(Section("fit", "Parametric fit", tuple(fit_paras),
-                                (_param_table(fit, truth, linear), cost_table), tuple(plots_fit)))
+    cost_table, verdict_text = _cost_table(fit)
+    fit_paras = [verdict_text]
+    if not fit.get("converged", True):
+        warns.append("the fit did not converge: "
+                     f"{_value_text(fit.get('message', 'no message'))}")
+    within = bool((fit.get("validation") or {}).get("within_nonlinear"))
+    if str(fit.get("verdict", "")).lower() == "model error" and not within:
+        warns.append("cost validation: model error (the cost is far above its "
+                     "expectation for a correct model)")
+    for w in fit.get("warnings") or []:
+        warns.append(f"fit: {_value_text(w)}")
+    if t95_text := _t95_text(fit):
+        fit_paras.append(t95_text)
+    if truth:
+        fit_paras.append("The experiment records the simulator's true parameters; they "
+                         "are shown beside the estimates.")
+    linear = _linear_truth(experiment, truth)
+    if linear:
+        fit_paras.append(
+            "The simulated wheel has Coulomb friction, which no linear model holds. The "
+            "best linear approximation sees it as extra viscous friction, its Bussgang "
+            "gain E[T_c omega_w]/E[omega_w^2] over the recorded wheel speeds: the "
+            "'linear truth' column has C_w = "
+            f"{_num(linear.get('C_w'))} N m s/rad. Bussgang's gain is exact for a static "
+            "nonlinearity with a Gaussian input in open loop; inside the balancing loop it "
+            "is an approximation of the best linear model (good to a few per cent), so "
+            "read that column's z-scores with this in mind.")
+    plots_fit = []
+    corr = fit.get("correlation") or {}
+    names = list(corr.get("names", []) or [])
+    if names:
+        plots_fit.append(Plot(
+            key="correlation", title="parameter correlation",
+            caption="Correlation matrix of the free parameters' estimates.",
+            kind="correlation",
+            data=dict(names=names, matrix=np.asarray(corr["matrix"], dtype=float)),
+        ))
+    else:
+        fit_paras.append("The fit has no correlation matrix (fewer than one free "
+                         "parameter or not recorded).")
+    return Section("fit", "Parametric fit", tuple(fit_paras),
+                   (_param_table(fit, truth, linear), cost_table), tuple(plots_fit))
 
-    # ---- reproducibility
+
+def _reproducibility_section(sources: Sequence[SourceFile], design: Design | None,
+                             experiment, fit: Mapping | None, warns: list[str]) -> Section:
+    """Input files with their SHA-256, versions, seeds and fit settings."""
     rep_rows: list[tuple[str, str]] = [("report tool version", f"cubli-sysid {__version__}")]
     for s in sources:
         rep_rows.append((f"{s.role} file", s.name))
@@ -275,30 +298,34 @@ def build_report(
         if "tool_version" in meta:
             rep_rows.append(("experiment tool version", _value_text(meta["tool_version"])))
     if fit is not None:
-        if fit.get("tool_version"):
-            rep_rows.append(("fit tool version", _value_text(fit["tool_version"])))
-        settings = fit.get("settings")
-        if isinstance(settings, Mapping):
-            for k, v in settings.items():
-                rep_rows.append((f"fit setting {k}", _value_text(v)))
-        frf_src = [s for s in sources if s.role == "FRF"]
-        recorded = fit.get("frf_sha256")
-        if recorded and frf_src and recorded != frf_src[0].sha256:
-            warns.append(f"the fit was made from another FRF file (its frf_sha256 "
-                         f"{str(recorded)[:12]}… differs from {frf_src[0].name}'s "
-                         f"{frf_src[0].sha256[:12]}…)")
-        if fit.get("frf_file"):
-            rep_rows.append(("fit made from", f"{Path(str(fit['frf_file'])).name}"
-                             + (f" (SHA-256 {recorded})" if recorded else "")))
-    sections.append(Section("reproducibility", "Reproducibility", (
+        rep_rows += _fit_provenance(fit, sources, warns)
+    return Section("reproducibility", "Reproducibility", (
         "Same inputs, same report: the report has no timestamp and is built "
         "deterministically from the files below.",),
         (Table("reproducibility", "Inputs and versions", ("item", "value"),
-               tuple(rep_rows)),)))
+               tuple(rep_rows)),))
 
-    if title is None:
-        title = f"cubli-sysid report: {', '.join(frf.outputs)}"
-    return ReportContent(title, tuple(sections), tuple(dict.fromkeys(warns)))
+
+def _fit_provenance(fit: Mapping, sources: Sequence[SourceFile],
+                    warns: list[str]) -> list[tuple[str, str]]:
+    """Rows on where the fit came from; a fit of another FRF file goes to ``warns``."""
+    rows = []
+    if fit.get("tool_version"):
+        rows.append(("fit tool version", _value_text(fit["tool_version"])))
+    settings = fit.get("settings")
+    if isinstance(settings, Mapping):
+        for k, v in settings.items():
+            rows.append((f"fit setting {k}", _value_text(v)))
+    frf_src = [s for s in sources if s.role == "FRF"]
+    recorded = fit.get("frf_sha256")
+    if recorded and frf_src and recorded != frf_src[0].sha256:
+        warns.append(f"the fit was made from another FRF file (its frf_sha256 "
+                     f"{str(recorded)[:12]}… differs from {frf_src[0].name}'s "
+                     f"{frf_src[0].sha256[:12]}…)")
+    if fit.get("frf_file"):
+        rows.append(("fit made from", f"{Path(str(fit['frf_file'])).name}"
+                     + (f" (SHA-256 {recorded})" if recorded else "")))
+    return rows
 
 
 # --------------------------------------------------------------------------- file input
