@@ -9,7 +9,7 @@ periods, the five signals r, u, theta_h, omega_h, omega_w as float64 in the brie
 experiment layout (about 640 MiB). r is the design's random-phase multisine (100 lines,
 0.05 to 5 Hz); u and the outputs are cheap linear filterings of it plus noise.
 
-- ``project``: :func:`cubli_sysid.frf.estimate_logs` on the file (segmentation check,
+- ``project``: :func:`cubli_sysid.workflows.estimate.estimate_logs` on the file (segmentation check,
   transient check, FRF with noise and total covariances), writing the FRF file.
 - ``baseline``: the same samples read with bare h5py, realization by realization, and each
   signal transformed with ``numpy.fft.rfft`` over its periods (nothing else).
@@ -98,7 +98,7 @@ def main() -> None:
         out = tmp / "frf.h5"
         project = run_job(
             "import cubli_sysid.io.hdf5\nimport cubli_sysid.io.ingest\n"
-            "from cubli_sysid.frf import estimate_logs",
+            "from cubli_sysid.workflows.estimate import estimate_logs",
             f"""
             frf = estimate_logs([{str(log)!r}], output={str(out)!r}, force=True)
             RESULT = {{"lines": int(frf.lines.size), "R": frf.realizations,

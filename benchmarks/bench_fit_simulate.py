@@ -3,7 +3,7 @@ default FRF, each against a baseline measured in the same run.
 
 Run by hand: ``python benchmarks/bench_fit_simulate.py [--repeat 3]``; prints one JSON.
 
-- ``simulate_default``: :func:`cubli_sysid.simulation.simulate_edge` on the default
+- ``simulate_default``: :func:`cubli_sysid.edge.simulation.simulate_edge` on the default
   design (``design_multisine()``: fs 50 Hz, R = 4, 1 + 7 periods of 500 samples, 320 s
   of excitation); ``simulate_long``: R = 8, 2 + 40 periods (3360 s). Baseline: the same
   number of samples through the *linear* sampled-data closed loop (``discretize`` +
@@ -32,9 +32,9 @@ IMPORTS = """
 import numpy as np
 from scipy.signal import lfilter, ss2tf
 from cubli_sysid.excitation import design_multisine
-from cubli_sysid.models import NOMINAL, discretize, lqr_edge, frf_sampled_sensitivity
-from cubli_sysid.simulation import simulate_edge
-from cubli_sysid.frf import estimate_frf
+from cubli_sysid.edge import NOMINAL, discretize, lqr_edge, frf_sampled_sensitivity
+from cubli_sysid.edge.simulation import simulate_edge
+from cubli_sysid.frf.estimator import estimate_frf
 import cubli_sysid.fit as fitmod
 """
 

@@ -14,7 +14,7 @@ periods of N = 2000 samples) with idle stretches between; u and the outputs are 
 linear filterings of r.
 
 - ``project_read_signals``: :func:`cubli_sysid.io.mcap_read.read_signals` (fast path).
-- ``project_estimate``: :func:`cubli_sysid.frf.estimate_logs` on the MCAP end to end.
+- ``project_estimate``: :func:`cubli_sysid.workflows.estimate.estimate_logs` on the MCAP end to end.
 - ``stock_read_signals``: the same function with the fast path switched off (the stock
   mcap_ros2 decoder inside the project's robust scan).
 - ``baseline_mcap_ros2``: the bare stock decoder: ``make_reader(...,
@@ -169,7 +169,7 @@ def main() -> None:
             RESULT = {{s: [int(v.values.size), hashlib.sha256(v.values.tobytes()
                        + v.t_ns.tobytes()).hexdigest()[:16]] for s, v in sig.items()}}
             """, repeat=args.repeat)
-        est = run_job(imports + "from cubli_sysid.frf import estimate_logs\n", f"""
+        est = run_job(imports + "from cubli_sysid.workflows.estimate import estimate_logs\n", f"""
             frf = estimate_logs([{str(log)!r}], design={str(design)!r})
             RESULT = {{"R": frf.realizations, "P": frf.periods, "lines": int(frf.lines.size)}}
             """, repeat=args.repeat)

@@ -11,7 +11,7 @@ Run by hand: ``python benchmarks/bench_simulate.py [--seeds 8]``; prints one JSO
 - ``picture``: over several seeds on the default design and default settings (and
   without friction), per output the median SNR ``|G|^2 / var_total`` [dB], the total over
   noise variance averaged over the 10 lowest lines [dB], and the median of
-  ``|G - G_model|^2 / var_total`` (estimator: :func:`cubli_sysid.frf.estimate_frf`).
+  ``|G - G_model|^2 / var_total`` (estimator: :func:`cubli_sysid.frf.estimator.estimate_frf`).
 """
 
 from __future__ import annotations
@@ -111,9 +111,10 @@ def picture(seeds: int) -> dict:
             sim = simulate_edge(design, settings=settings, seed=seed)
             frf = estimate_frf(design, sim.experiment.realizations)
             G0 = frf_sampled(sim.plant, design.f, design.fs)
-            snr.append(np.median(10 * np.log10(np.abs(frf.G) ** 2 / frf.var_total), axis=1))
-            ratio.append(np.mean(10 * np.log10(frf.var_total / frf.var_noise)[:, :10], axis=1))
-            err.append(np.median(np.abs(frf.G - G0) ** 2 / frf.var_total, axis=1))
+            G, vt, vn = frf.G[:, 0], frf.var_total[:, 0], frf.var_noise[:, 0]
+            snr.append(np.median(10 * np.log10(np.abs(G) ** 2 / vt), axis=1))
+            ratio.append(np.mean(10 * np.log10(vt / vn)[:, :10], axis=1))
+            err.append(np.median(np.abs(G - G0) ** 2 / vt, axis=1))
             frfs.append(frf)
         result[label] = {
             "outputs": list(frf.outputs),
@@ -135,12 +136,13 @@ def _equivalent_viscous(frfs, design) -> dict:
 
     def cost(log_cw: float) -> float:
         G0 = frf_sampled(NOMINAL.replace(C_w=float(np.exp(log_cw))), design.f, design.fs)
-        return float(np.mean([np.abs(f.G - G0) ** 2 / f.var_total for f in frfs]))
+        return float(np.mean([np.abs(f.G[:, 0] - G0) ** 2 / f.var_total[:, 0] for f in frfs]))
 
     opt = minimize_scalar(cost, bounds=(np.log(1e-6), np.log(1e-1)), method="bounded")
     cw = float(np.exp(opt.x))
     G0 = frf_sampled(NOMINAL.replace(C_w=cw), design.f, design.fs)
-    med = np.mean([np.median(np.abs(f.G - G0) ** 2 / f.var_total, axis=1) for f in frfs], 0)
+    med = np.mean([np.median(np.abs(f.G[:, 0] - G0) ** 2 / f.var_total[:, 0], axis=1)
+                   for f in frfs], 0)
     return {"equivalent_C_w": cw,
             "median_err2_over_var_total_at_equivalent_C_w": np.round(med, 3).tolist()}
 

@@ -1,14 +1,10 @@
 """cubli-sysid: frequency-domain system identification of reaction-wheel inverted pendulums.
 
-The library is organised one module per concept:
-
-- :mod:`cubli_sysid.models`     edge model: parameters, linearisation, FRFs, LQR
-- :mod:`cubli_sysid.excitation` random-phase multisine design (paper eq. 25)
-- :mod:`cubli_sysid.simulation` closed-loop edge-balancing simulator
-- :mod:`cubli_sysid.io`         HDF5 / MCAP readers and writers, channel maps
-- :mod:`cubli_sysid.frf`        FRF with noise and total (co)variances (eqs. 26-30)
-- :mod:`cubli_sysid.fit`        maximum-likelihood parameter fit (eq. 31)
-- :mod:`cubli_sysid.report`     HTML / PDF reports
+The package is layered (docs/architecture.md): the maths on arrays (:mod:`cubli_sysid.excitation`,
+:mod:`cubli_sysid.edge`, :mod:`cubli_sysid.corner`, :mod:`cubli_sysid.frf`,
+:mod:`cubli_sysid.models`, :mod:`cubli_sysid.fit`), then :mod:`cubli_sysid.io` (file formats),
+then :mod:`cubli_sysid.report`, :mod:`cubli_sysid.plots` and :mod:`cubli_sysid.workflows` (one
+function per command), then the command line :mod:`cubli_sysid.cli`.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -411,7 +411,7 @@ def test_monte_carlo_std_and_cost(coulomb):
 
     The 25 % band is about 2.5 sampling standard deviations of the ratio at 100 runs; with
     friction the C_w ratio has come out at 1.03 to 1.28 in independent batches (see
-    docs/fit.md), so this check is tight, not generous."""
+    docs/validation.md), so this check is tight, not generous."""
     out = _load_benchmark().run_case(100, coulomb, seed0=30_000)
     for cfg, r in out.items():
         for name, p in r["parameters"].items():
@@ -425,7 +425,7 @@ def test_monte_carlo_std_and_cost(coulomb):
 def test_monte_carlo_verdict_false_alarms_and_power():
     """Verdict rates with the real simulator (benchmarks/mc_fit.py --validation): false
     alarms with and without Coulomb friction, and the power against an unfitted input
-    delay of one sample. Measured (docs/fit.md): without friction 1/200 "model error";
+    delay of one sample. Measured (docs/validation.md): without friction 1/200 "model error";
     with friction 6 % "model error", none of them beyond the nonlinear-distortion level;
     every 1-sample delay is flagged beyond it. The bounds allow a true rate of about
     0.5 % (P(more than 3 of 100) is then 0.2 %)."""
