@@ -9,6 +9,9 @@ Run by hand: ``python benchmarks/bench_fit_simulate.py [--repeat 3]``; prints on
   number of samples through the *linear* sampled-data closed loop (``discretize`` +
   ``lqr_edge``, as three ``scipy.signal.lfilter`` transfer functions): the cost floor of
   a linear simulation, against which the nonlinear RK4 simulator's price is shown.
+- ``simulate_default_numba``, ``simulate_long_numba``: the same with ``engine="numba"``
+  (the compiled loop; its first call, which loads the compiled code, is made before the
+  measurement).
 - ``fit_default``: :func:`cubli_sysid.fit.fit_frf` with its defaults on the FRF that
   ``estimate_frf`` gives for the default simulation. Baseline: one evaluation of the
   model FRF and its parameter sensitivities (``frf_sampled_sensitivity``), the unit of
@@ -67,12 +70,22 @@ def main() -> None:
                   for i in range(3)]
             RESULT = {"steps": n}
             """, repeat=rep)
+        # the compiled engine, its code loaded and the LQR gain kept by a first call
+        fast = run_job(IMPORTS + f"d = {expr}\nsimulate_edge(d, seed=1, engine='numba')\n", """
+            res = simulate_edge(d, seed=0, engine="numba")
+            RESULT = {"excitation_s": d.duration}
+            """, repeat=rep)
         out[f"simulate_{name}"] = {
             **sim, "real_time_factor": round(sim["result"]["excitation_s"] / sim["wall_s"],
                                              1)}
+        out[f"simulate_{name}_numba"] = {
+            **fast, "real_time_factor": round(fast["result"]["excitation_s"] / fast["wall_s"],
+                                              1)}
         out[f"baseline_linear_loop_{name}"] = base
         out[f"ratio_simulate_over_linear_loop_{name}"] = round(sim["wall_s"] / base["wall_s"],
                                                                3)
+        out[f"ratio_simulate_numba_over_linear_loop_{name}"] = round(
+            fast["wall_s"] / base["wall_s"], 3)
     prep = IMPORTS + """
 d = design_multisine()
 frf = estimate_frf(d, simulate_edge(d, seed=0).experiment.realizations)

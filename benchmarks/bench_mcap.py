@@ -22,6 +22,13 @@ linear filterings of r.
 
 Each in a fresh process (best of ``--repeat`` for the fast ones, one run for the slow
 stock ones). Target: read_signals >= 10 x faster than the stock decoder.
+
+``--layouts`` instead writes the same log in every layout of :data:`LAYOUTS` (lz4 and
+uncompressed chunks, unchunked, without indexes or statistics, without summary, 1 KiB and
+256 B chunks, two channels per topic, rosbag2 message- and file-mode zstd, JSON) and reads
+each with ``read_signals``: wall and CPU time, the reader path, and the ratio to the chunked
+(zstd, 1 MiB) read, whose values each must equal (goal: ratio <= 2). ``--only A,B`` picks
+layouts.
 """
 
 from __future__ import annotations
@@ -144,15 +151,148 @@ def make_log(path: Path, n: int, seed: int = 0) -> dict:
             "samples_per_realization": L}
 
 
+# --------------------------------------------------------------------------- layouts
+
+#: Layouts of the same log (``--layouts``): mcap Writer options, or a rosbag2 compression.
+LAYOUTS = {
+    "chunked_zstd_1MiB": {},
+    "chunked_lz4": {"compression": "lz4"},
+    "chunked_none": {"compression": "none"},
+    "unchunked": {"use_chunking": False},
+    "no_index_no_statistics": {"index_types": "none", "use_statistics": False,
+                               "use_summary_offsets": False},
+    "unchunked_no_summary": {"use_chunking": False, "cut_summary": True},
+    "chunks_1KiB": {"chunk_size": 1024},
+    "chunks_256B": {"chunk_size": 256},
+    "two_channels_per_topic": {"two_channels": True},
+    "rosbag2_message_mode_zstd": {"message_mode": True},
+    "rosbag2_file_mode_zstd": {"file_mode": True},
+    "json": {"json": True},
+}
+
+
+def write_layout(src: Path, dst: Path, opts: dict) -> Path:
+    """``src`` rewritten with the layout ``opts`` (see :data:`LAYOUTS`); returns the log path
+    to read (a file, or a rosbag2 directory)."""
+    import zstandard
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    o = dict(opts)
+    if o.pop("json", False):
+        return _json_layout(src, dst)
+    two, mm, fm, cut = (o.pop(k, False) for k in ("two_channels", "message_mode",
+                                                  "file_mode", "cut_summary"))
+    if "compression" in o:
+        o["compression"] = {"lz4": CompressionType.LZ4, "none": CompressionType.NONE}[
+            o["compression"]]
+    if o.get("index_types") == "none":
+        o["index_types"] = IndexType.NONE
+    cctx = zstandard.ZstdCompressor()
+    out = dst.with_suffix("") / "bag_0.mcap" if mm or fm else dst
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(src, "rb") as fi, open(out, "wb") as fo:
+        r = make_reader(fi)
+        summ = r.get_summary()
+        w = Writer(fo, **o)
+        w.start(profile="ros2", library="bench")
+        sid = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in summ.schemas.values()}
+        cid = {c.id: [w.register_channel(c.topic, c.message_encoding, sid[c.schema_id])
+                      for _ in range(2 if two else 1)] for c in summ.channels.values()}
+        for k, (_s, c, m) in enumerate(r.iter_messages(log_time_order=False)):
+            data = cctx.compress(m.data) if mm else m.data
+            w.add_message(cid[c.id][k % len(cid[c.id])], m.log_time, data, m.publish_time,
+                          m.sequence)
+        w.finish()
+    if cut:  # a recording that stopped before its summary: no DataEnd, no footer
+        data = out.read_bytes()
+        end = data.rfind(b"\x0f\x04\x00\x00\x00\x00\x00\x00\x00")
+        out.write_bytes(data[:end if end > 0 else len(data)])
+    if mm or fm:
+        bag = out.parent
+        name = "bag_0.mcap"
+        if fm:
+            (bag / "bag_0.mcap.zstd").write_bytes(cctx.compress(out.read_bytes()))
+            out.unlink()
+            name += ".zstd"
+        (bag / "metadata.yaml").write_text(
+            "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n"
+            f"  compression_format: zstd\n  compression_mode: {'message' if mm else 'file'}"
+            f"\n  relative_file_paths:\n    - {name}\n")
+        return bag
+    return out
+
+
+def _json_layout(src: Path, dst: Path) -> Path:
+    """The same signals as JSON messages (one per topic and instant, header stamps)."""
+    from cubli_sysid.io.channels import default_channel_map
+    from cubli_sysid.io.json_mcap import write_signals_json_mcap
+    from cubli_sysid.io.mcap_read import read_signals
+
+    sig = read_signals([src], default_channel_map())
+    layout = {s: (v.topic, v.field) for s, v in sig.items()}
+    write_signals_json_mcap(dst, sig["r"].t_ns, {s: v.values for s, v in sig.items()},
+                            layout, force=True, log_delay_ns=200_000)
+    return dst
+
+
+def bench_layouts(log: Path, tmp: Path, repeat: int, only: str = "") -> dict:
+    """Each layout of :data:`LAYOUTS` read by ``read_signals``: wall time, reader path and
+    the ratio to the chunked (zstd, 1 MiB) fast path; values compared with the chunked
+    read (sha256 of values and stamps)."""
+    out = {}
+    imports = ("import cubli_sysid.io.mcap_read as mr\nimport cubli_sysid.io.ingest\n"
+               "from cubli_sysid.io.channels import default_channel_map\n"
+               "import mcap.reader, zstandard\n")
+    names = ["chunked_zstd_1MiB", *[n for n in only.split(",") if n and n in LAYOUTS
+                                     and n != "chunked_zstd_1MiB"]] if only else LAYOUTS
+    for name in names:
+        path = write_layout(log, tmp / f"{name}.mcap", LAYOUTS[name])
+        res = run_job(imports, f"""
+            import hashlib, warnings
+            reps = []
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sig = mr.read_signals([{str(path)!r}], default_channel_map(), reports=reps)
+            RESULT = {{"reader": sorted({{r.reader for r in reps}}),
+                       "chunks_read": sum(r.chunks_read for r in reps),
+                       "hash": {{s: hashlib.sha256(v.values.tobytes() + v.t_ns.tobytes())
+                                .hexdigest()[:16] for s, v in sig.items()}}}}
+            """, repeat=repeat)
+        out[name] = {"wall_s": res["wall_s"], "cpu_s": res["cpu_s"],
+                     "job_peak_mib": res["job_peak_mib"], **res["result"]}
+    base = dict(out["chunked_zstd_1MiB"])
+    for r in out.values():
+        r["ratio_to_chunked_fast"] = round(r["wall_s"] / base["wall_s"], 2)
+        r["cpu_ratio_to_chunked_fast"] = round(r["cpu_s"] / base["cpu_s"], 2)
+        r["values_equal_chunked"] = r.pop("hash") == base["hash"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=250_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--keep", type=Path, default=None, help="directory to keep the log in")
     ap.add_argument("--skip-bare", action="store_true", help="skip the bare decoder run")
+    ap.add_argument("--layouts", action="store_true",
+                    help="read the log in every layout of LAYOUTS instead (ratio to the "
+                         "chunked fast path; goal <= 2)")
+    ap.add_argument("--only", default="", help="with --layouts: these layouts (comma-separated)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="cubli-bench-")) if args.keep is None else args.keep
     tmp.mkdir(parents=True, exist_ok=True)
+    if args.layouts:
+        try:
+            log = tmp / "large.mcap"
+            info = make_log(log, args.samples)
+            print(json.dumps({"benchmark": "MCAP layouts", "machine": machine(), "log": info,
+                              "layouts": bench_layouts(log, tmp, args.repeat, args.only),
+                              "target_ratio": 2}, indent=2))
+        finally:
+            if args.keep is None:
+                shutil.rmtree(tmp, ignore_errors=True)
+        return
     try:
         log = tmp / "large.mcap"
         w = time.perf_counter()
@@ -174,9 +314,9 @@ def main() -> None:
             RESULT = {{"R": frf.realizations, "P": frf.periods, "lines": int(frf.lines.size)}}
             """, repeat=args.repeat)
         stock = run_job(imports, f"""
-            import cubli_sysid.io.mcap_fast as mf
-            mf.read_signals_fast = lambda *a, **k: None
-            sig = mr.read_signals([{str(log)!r}], default_channel_map())
+            from cubli_sysid.io.mcap_signals import read_mcap_signals
+            sig = read_mcap_signals([{str(log)!r}], default_channel_map(),
+                                    mode="stock").signals
             import hashlib
             RESULT = {{s: [int(v.values.size), hashlib.sha256(v.values.tobytes()
                        + v.t_ns.tobytes()).hexdigest()[:16]] for s, v in sig.items()}}

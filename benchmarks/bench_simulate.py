@@ -2,10 +2,17 @@
 
 Run by hand: ``python benchmarks/bench_simulate.py [--seeds 8]``; prints one JSON object.
 
-- ``speed``: wall and CPU time of :func:`simulate_edge` (best of 3, one thread) for the
-  default design (R = 4, 1 + 7 periods of 500 samples at 50 Hz) and a long design
-  (R = 8, 2 + 20 periods), with the real-time factor (simulated excitation seconds per
-  wall second); time to write the default result as HDF5 and as ROS 2 MCAP.
+- ``speed``: in-process wall and CPU time of :func:`simulate_edge` on the default design
+  (``design_multisine()``: R = 4, 1 + 7 periods of 500 samples at 50 Hz, 320 s of
+  excitation) and a long one (R = 8, 2 + 20 periods), the compiled engine
+  (``engine="numba"``) against the numpy reference engine (today's default), alternating
+  runs, medians, with the real-time factor (simulated excitation seconds per wall
+  second) and the ratio; the first call of each in a fresh process (imports of numpy,
+  numba, the compiled-code cache); time to write the default result as HDF5 and MCAP.
+- ``batch``: :func:`simulate_edge_batch` of ``--runs`` default-design experiments (new
+  random phases each, as a Monte Carlo study does) with both engines, against the
+  baseline of one :func:`simulate_edge` (numpy) call per experiment; alternating rounds,
+  medians; the largest difference of the batch's states from the baseline's.
 - ``integrator``: largest one-sample error relative to ``solve_ivp`` (DOP853, rtol 1e-12)
   for 1, 2, 4 Runge-Kutta sub-steps, friction on.
 - ``picture``: over several seeds on the default design and default settings (and
@@ -24,6 +31,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -33,9 +41,19 @@ from scipy.integrate import solve_ivp  # noqa: E402
 
 from cubli_sysid.edge.model import frf_sampled, rhs
 from cubli_sysid.edge.params import NOMINAL
-from cubli_sysid.edge.simulation import SimSettings, integrate_piecewise_constant, simulate_edge
+from cubli_sysid.edge.simulation import (
+    ENGINES,
+    SimSettings,
+    integrate_piecewise_constant,
+    simulate_edge,
+    simulate_edge_batch,
+)
+from cubli_sysid.excitation.design import design_multisine
 from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.workflows.simulate import write_sim_result
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import machine, run_job  # noqa: E402
 
 
 def flat_design(R: int, P: int, Pt: int, seed: int = 1) -> Design:
@@ -47,30 +65,62 @@ def flat_design(R: int, P: int, Pt: int, seed: int = 1) -> Design:
                   lines=lines, amplitudes=amp, phases=rng.uniform(0, 2 * np.pi, (R, lines.size)))
 
 
-def timed(fn, repeat: int = 3) -> tuple[float, float]:
-    best_wall = best_cpu = float("inf")
-    for _ in range(repeat):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        best_wall = min(best_wall, time.perf_counter() - w)
-        best_cpu = min(best_cpu, time.process_time() - c)
-    return best_wall, best_cpu
+def alternating(jobs: dict, rounds: int) -> dict:
+    """Run each job once per round, in turn; median and best wall and CPU time [s].
 
-
-def speed() -> dict:
+    A job is ``(fn, inner)``: one measurement is the mean over ``inner`` calls."""
+    times: dict = {k: [] for k in jobs}
+    for _ in range(rounds):
+        for key, (fn, inner) in jobs.items():
+            w, c = time.perf_counter(), time.process_time()
+            for _ in range(inner):
+                fn()
+            times[key].append(((time.perf_counter() - w) / inner,
+                               (time.process_time() - c) / inner))
     out = {}
-    for name, design in (("default", flat_design(4, 7, 1)), ("long", flat_design(8, 20, 2))):
-        wall, cpu = timed(lambda d=design: simulate_edge(d, seed=0))
+    for key, t in times.items():
+        wall, cpu = np.array(t).T
+        out[key] = {"wall_s": float(np.median(wall)), "cpu_s": float(np.median(cpu)),
+                    "best_wall_s": float(wall.min()), "runs": rounds,
+                    "calls_per_run": jobs[key][1]}
+    return out
+
+
+FRESH = """
+from cubli_sysid.edge.simulation import simulate_edge
+from cubli_sysid.excitation.design import design_multisine
+d = design_multisine()
+"""
+
+
+def speed(rounds: int) -> dict:
+    """In-process speed of both engines on the default and a long design."""
+    out: dict = {"load_avg_1min_start": round(os.getloadavg()[0], 2)}
+    designs = (("default", design_multisine()),
+               ("long", design_multisine(realizations=8, periods=20, transient_periods=2)))
+    for name, design in designs:
+        jobs = {e: (lambda d=design, e=e: simulate_edge(d, seed=0, engine=e),
+                    1 if e == "numpy" else 10) for e in ENGINES}
+        for fn, _ in jobs.values():
+            fn()  # warm: compiled code loaded, LQR gain kept
+        t = alternating(jobs, rounds)
+        for e in ENGINES:
+            t[e]["real_time_factor"] = round(design.duration / t[e]["wall_s"], 1)
         out[name] = {
             "realizations": design.realizations,
             "periods": design.periods + design.transient_periods,
             "samples_per_period": design.samples_per_period,
             "excitation_s": design.duration,
-            "wall_s": round(wall, 4),
-            "cpu_s": round(cpu, 4),
-            "real_time_factor": round(design.duration / wall, 1),
+            "project_numba": t["numba"],
+            "baseline_numpy": t["numpy"],
+            "ratio_wall_numpy_over_numba": round(t["numpy"]["wall_s"] / t["numba"]["wall_s"], 1),
         }
-    res = simulate_edge(flat_design(4, 7, 1), seed=0)
+    out["default"]["target_real_time_factor"] = 10_000
+    out["default"]["target_ok"] = out["default"]["project_numba"]["real_time_factor"] >= 10_000
+    out["first_call_in_fresh_process"] = {
+        e: run_job(FRESH, f"simulate_edge(d, seed=0, engine={e!r})", repeat=3)["wall_s"]
+        for e in ENGINES}
+    res = simulate_edge(design_multisine(), seed=0)
     with tempfile.TemporaryDirectory() as tmp:
         for ext in ("h5", "mcap"):
             path = Path(tmp) / f"e.{ext}"
@@ -78,6 +128,37 @@ def speed() -> dict:
             write_sim_result(path, res, force=True)
             out[f"write_{ext}_s"] = round(time.perf_counter() - w, 3)
             out[f"{ext}_bytes"] = path.stat().st_size
+    return out
+
+
+def batch(runs: int, rounds: int) -> dict:
+    """Throughput of :func:`simulate_edge_batch` against one call per experiment."""
+    designs = [design_multisine(seed=1 + i) for i in range(runs)]
+    seeds = list(range(1000, 1000 + runs))
+    simulate_edge_batch(designs[:2], seeds[:2])  # warm
+    kept: dict = {}
+
+    def loop() -> None:
+        kept["baseline"] = [simulate_edge(d, seed=s) for d, s in zip(designs, seeds, strict=True)]
+
+    def batched(engine: str) -> None:
+        kept[engine] = simulate_edge_batch(designs, seeds, engine=engine)
+
+    t = alternating({"baseline": (loop, 1), "numba": (lambda: batched("numba"), 1),
+                     "numpy": (lambda: batched("numpy"), 1)}, rounds)
+    excitation = sum(d.duration for d in designs)
+    out: dict = {"experiments": runs, "excitation_s": excitation}
+    for key, label in (("numba", "project_numba"), ("numpy", "project_numpy"),
+                       ("baseline", "baseline_one_simulate_edge_per_experiment")):
+        t[key]["real_time_factor"] = round(excitation / t[key]["wall_s"], 1)
+        t[key]["experiments_per_s"] = round(runs / t[key]["wall_s"], 1)
+        out[label] = t[key]
+    for key in ("numba", "numpy"):
+        out[f"ratio_wall_baseline_over_{key}"] = round(t["baseline"]["wall_s"]
+                                                       / t[key]["wall_s"], 1)
+        out[f"max_rel_state_diff_{key}_vs_baseline"] = float(max(
+            np.max(np.abs(a.states - b.states)) / np.max(np.abs(b.states))
+            for a, b in zip(kept[key], kept["baseline"], strict=True)))
     return out
 
 
@@ -149,10 +230,14 @@ def _equivalent_viscous(frfs, design) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--seeds", type=int, default=8, help="seeds of the FRF picture")
+    ap.add_argument("--rounds", type=int, default=7, help="alternating runs per figure")
+    ap.add_argument("--runs", type=int, default=100, help="experiments of the batch")
+    ap.add_argument("--batch-rounds", type=int, default=3, help="alternating batch runs")
     args = ap.parse_args()
-    print(json.dumps({"speed": speed(), "integrator": integrator(),
-                      "picture": picture(args.seeds)}, indent=2))
+    print(json.dumps({"machine": machine(), "speed": speed(args.rounds),
+                      "batch": batch(args.runs, args.batch_rounds),
+                      "integrator": integrator(), "picture": picture(args.seeds)}, indent=2))
 
 
 if __name__ == "__main__":

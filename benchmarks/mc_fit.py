@@ -5,10 +5,12 @@ Simulates many edge experiments with the project's nonlinear closed-loop simulat
 estimates each FRF with ``frf.estimate_frf`` and fits it with ``fit.fit_frf`` in two
 configurations:
 
-- ``default``: theta_h, omega_h, omega_w with the default weighting (full noise
-  covariance, sandwich uncertainty from the total covariance), free C_w, Theta,
-  Theta_w, l_h;
-- ``g2_total``: omega_h alone with the total variance (the paper's fit of G2), free
+- ``default``: theta_h, omega_h, omega_w with the defaults of ``estimate_frf`` and
+  ``fit_frf`` (transient removed by the local polynomial method, sample ML cost, full
+  noise covariance; sandwich uncertainty from the total covariance, or the
+  realization-level one when nonlinear distortions show), free C_w, Theta, Theta_w, l_h;
+- ``g2_total``: omega_h alone with the total variance (the paper's fit of G2, sample ML
+  cost), free
   C_w, Theta, l_h (Theta_w held at its true value: G2 separates it from C_w only
   through a pole below the band).
 

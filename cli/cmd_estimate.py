@@ -31,11 +31,33 @@ def estimate(
         "theta_h,omega_h,omega_w", "--outputs", help="Output signal names, comma-separated."
     ),
     reference: str = typer.Option(
-        "r", "--reference", help="Reference signal name (the logged multisine)."
+        "r", "--reference",
+        help="Reference signal name (the logged multisine); 'none' if it was not logged "
+             "(realizations found and aligned on the input).",
     ),
     max_dropped: int = typer.Option(
         0, "--max-dropped", min=0,
         help="Dropped samples tolerated (and interpolated) per signal.",
+    ),
+    realization_order: str = typer.Option(
+        "", "--realization-order", metavar="file|I,J,...",
+        help="Design realization of each matching stretch of the log in time order "
+             "('file': design order), when realizations share a reference waveform.",
+    ),
+    starts: str = typer.Option(
+        "", "--starts", metavar="T0,T1,...",
+        help="Start of each design realization (design order), in seconds on the log's "
+             "clock as printed (t = ... s).",
+    ),
+    salvage: bool = typer.Option(
+        False, "--salvage",
+        help="Drop damaged MCAP chunks (reported) instead of refusing the file.",
+    ),
+    transient: str = typer.Option(
+        "lpm", "--transient", metavar="lpm|skip",
+        help="lpm: remove the transient and the leakage of slow non-periodic components "
+             "by the local polynomial method, transient periods used; skip: drop the "
+             "transient periods (eqs. 26-30 on the rest).",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     force: bool = typer.Option(False, "--force", help="Replace an existing output file."),
@@ -51,16 +73,53 @@ def estimate(
         raise CubliError(f"--input {input!r} is also one of --outputs ({', '.join(outs)})")
     if reference == input or reference in outs:
         raise CubliError(f"--reference {reference!r} is also the input or an output")
+    ref = None if reference.strip().lower() == "none" else reference
     frf = estimate_logs(logs, output=output, design=design, channels=channels, input=input,
-                        outputs=outs, reference=reference, max_dropped=max_dropped,
-                        force=force)
+                        outputs=outs, reference=ref, max_dropped=max_dropped,
+                        force=force, salvage=salvage, order=_order(realization_order),
+                        starts=_numbers(starts, "--starts", float), transient=transient)
     q = frf.quality
     if as_json:
         out.print_json(json.dumps({"output": str(output), "summary": q.get("summary"),
+                                   "transient_removal": q.get("transient_removal"),
                                    "realizations": q.get("realizations"),
+                                   "readers": q.get("readers", []),
+                                   "stamps": q.get("stamps", {}),
                                    "warnings": q.get("warnings", [])}))
         return
     _print_summary(frf, output)
+
+
+def _numbers(text: str, option: str, kind: type) -> list | None:
+    from cubli_sysid.errors import CubliError
+
+    if not text.strip():
+        return None
+    try:
+        return [kind(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise CubliError(f"{option} {text!r}: give comma-separated numbers") from None
+
+
+def _order(text: str) -> list | str | None:
+    return "file" if text.strip().lower() == "file" else \
+        _numbers(text, "--realization-order", int)
+
+
+def _print_transient(rec: dict | None) -> None:
+    """One line on the transient: removed by the LPM (its level per signal) or checked."""
+    if not rec or not rec.get("signals"):
+        return
+    levels = ", ".join(
+        f"{name} {v['level_db']:.1f} dB" + (" (significant)" if v["significant"] else "")
+        for name, v in rec["signals"].items() if v.get("level_db") is not None)
+    if rec.get("removed"):
+        out.print(f"transient removed (local polynomial method, {rec['periods']} periods "
+                  f"incl. {rec['transient_periods']} transient): {levels} of the response",
+                  markup=False, soft_wrap=True)
+    else:
+        out.print(f"transient periods dropped ({rec['transient_periods']}); non-periodic "
+                  f"level left in the kept periods: {levels}", markup=False, soft_wrap=True)
 
 
 def _print_summary(frf, output: Path) -> None:  # noqa: ANN001
@@ -70,13 +129,14 @@ def _print_summary(frf, output: Path) -> None:  # noqa: ANN001
     s = q["summary"]
     out.print(f"wrote {output}: {s['lines']} lines {s['f_min']:g}-{s['f_max']:g} Hz, "
               f"R = {s['realizations']} realizations x P = {s['periods']} periods, "
-              f"input {frf.input}", markup=False, soft_wrap=True)
+              f"input(s) {', '.join(frf.inputs)}", markup=False, soft_wrap=True)
     t = Table(box=None, pad_edge=False)
     for c in ("output", "median SNR [dB]", "median total/noise [dB]"):
         t.add_column(c, justify="right" if c != "output" else "left")
     for name, v in s["outputs"].items():
         t.add_row(name, f"{v['snr_db']:.1f}", f"{v['total_over_noise_db']:.1f}")
     out.print(t)
+    _print_transient(q.get("transient_removal"))
     if s.get("detection"):
         out.print("detection lines, median power/noise [dB] (about 0 without distortion; "
                   "odd: odd nonlinearities, even: even ones):", markup=False, soft_wrap=True)
@@ -93,6 +153,8 @@ def _print_summary(frf, output: Path) -> None:  # noqa: ANN001
     for key, label in (("dropped", "dropped (interpolated)"), ("duplicates", "duplicated")):
         for sig, v in q.get(key, {}).items():
             out.print(f"{sig}: {v['count']} {label} sample(s)", markup=False, soft_wrap=True)
+    for sig, why in q.get("stamps", {}).items():
+        out.print(f"{sig}: {why}", markup=False, soft_wrap=True)
     for sig, j in q.get("jitter", {}).items():
         out.print(f"{sig}: placed by receive time, delay {1e3 * j['min']:.2f}.."
                   f"{1e3 * j['max']:.2f} ms (mean {1e3 * j['mean']:.2f} ms)", markup=False,

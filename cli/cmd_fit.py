@@ -37,6 +37,11 @@ def _parse_fix(items: list[str]) -> dict[str, float]:
     return fixed
 
 
+#: The cost in the printed summary.
+COST_WORDS = {"sml": "sample maximum likelihood (weights at the model)",
+              "paper": "paper eq. (31) (weights at G_hat)"}
+
+
 def _fmt(x: float | None, spec: str = ".5g") -> str:
     return "-" if x is None else format(x, spec)
 
@@ -56,6 +61,10 @@ def fit(
     outputs: str | None = typer.Option(
         None, "--outputs", help="Comma-separated FRF outputs to fit (default: all of "
         "theta_h,omega_h,omega_w in the file)."),
+    cost: str = typer.Option(
+        "auto", "--cost", help="auto | sml | paper: sml = sample maximum likelihood, "
+        "equation errors of the mean spectra weighted at the model (default where the FRF "
+        "file has the spectra covariances); paper = eq. (31), weights at G_hat."),
     weight: str = typer.Option(
         "auto", "--weight", help="auto | total | noise: total = per-output total variances "
         "(the paper, default for one output), noise = full noise covariance (default for "
@@ -70,7 +79,8 @@ def fit(
     starts: int = typer.Option(4, "--starts", help="Optimiser starts (multi-start)."),
     force: bool = typer.Option(False, "--force", help="Replace existing outputs."),
 ) -> None:
-    """Fit the physical parameters eta to an FRF (paper eq. 31), with uncertainties."""
+    """Fit the physical parameters eta to an FRF (sample ML or paper eq. 31), with
+    uncertainties and the Cramer-Rao bound."""
     from rich import box
     from rich.table import Table
 
@@ -79,15 +89,18 @@ def fit(
     result = run_fit(
         frf_file, output, params_path=params, params_out=params_out, force=force,
         free=_split(free), fixed=_parse_fix(fix), outputs=_split(outputs), weight=weight,
-        delay=delay, n_starts=starts, uncertainty=uncertainty,
+        delay=delay, n_starts=starts, uncertainty=uncertainty, cost=cost,
     )
     if result.weighting.note:
         warn(result.weighting.note)
+    if result.cost_note:
+        warn(result.cost_note)
     table = Table(title=f"fit of {frf_file.name}: {', '.join(result.outputs)}",
-                  box=box.SIMPLE_HEAD, pad_edge=False)
-    for col in ("parameter", "value", "std", "rel. std", "unit", "nominal", "change"):
+                  box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 0, 0, 1))
+    for col in ("parameter", "value", "std", "CRB std", "rel. std", "unit", "nominal",
+                "change"):  # fits 80 columns: only the unit may wrap
         table.add_column(col, justify="left" if col in ("parameter", "unit") else "right",
-                         no_wrap=True)
+                         no_wrap=col != "unit")
     at_bound = set(result.at_bound)
     for row in result.table():
         bound = row["name"] in at_bound
@@ -96,6 +109,8 @@ def fit(
             ("0" if row["name"] == "tau" and abs(row["value"]) < 1e-12 else
              _fmt(row["value"])) + (" (at bound)" if bound else ""),
             "-" if bound else _fmt(row["std"], ".3g") if row["free"] else "fixed",
+            "-" if bound or not row["free"] or row["crb"] is None or row["crb"] != row["crb"]
+            else _fmt(row["crb"], ".3g"),
             "-" if row["rel_std"] is None or bound or abs(row["value"]) < 1e-12
             else f"{100 * row['rel_std']:.3g} %",
             row["unit"],
@@ -103,10 +118,12 @@ def fit(
             "-" if row["change"] is None else f"{100 * row['change']:+.1f} %",
         )
     out.print(table)
+    out.print(f"cost: {COST_WORDS.get(result.cost_key, result.cost_key)}", markup=False)
     out.print(f"weighting: {result.weighting.description}", markup=False)
     out.print(f"uncertainty: {result.uncertainty['description']}", markup=False)
     out.print(
-        f"cost V_ML = {result.cost:.4g}, expected {result.expected_cost:.4g} "
+        f"cost {'V_SML' if result.cost_key == 'sml' else 'V_ML'} = {result.cost:.4g}, "
+        f"expected {result.expected_cost:.4g} "
         f"+- {result.cost_std:.3g} (z = {result.cost_z:+.2f}): {result.verdict}",
         markup=False,
     )

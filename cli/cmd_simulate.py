@@ -25,7 +25,8 @@ def simulate(
         None, "--params", help="True plant parameters (TOML); default nominal."),
     controller_params: Path | None = typer.Option(
         None, "--controller-params",
-        help="Parameters the LQR is designed from (TOML); default nominal."),
+        help="Parameters the LQR is designed from (TOML; a 3D file in corner mode); "
+             "default nominal."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     coulomb: float | None = typer.Option(
         None, "--coulomb",
@@ -58,8 +59,14 @@ def simulate(
         None, "--offset-deg",
         help="corner mode: initial pitch,roll offset from the equilibrium [deg] "
              "(default 2,0)."),
-    integrator: bool = typer.Option(
-        False, "--integrator", help="corner mode: LQR with wheel-angle integrators."),
+    integrator: bool | None = typer.Option(
+        None, "--integrator/--no-integrator",
+        help="corner mode: LQR with wheel-angle integrators, which regulate about the true "
+             "balance point (default on)."),
+    setpoint_deg: str | None = typer.Option(
+        None, "--setpoint-deg",
+        help="corner mode: pitch,roll of the balance point the controller regulates about "
+             "[deg] (default: the controller model's equilibrium)."),
     log_imu: bool = typer.Option(
         False, "--log-imu", help="corner mode: also log the six raw IMUs."),
     mcap: Path | None = typer.Option(
@@ -68,22 +75,24 @@ def simulate(
     """Simulate the Cubli balancing under the nominal LQR (edge, or corner with --mode corner)."""
     if mode not in ("edge", "corner"):
         raise CubliError(f"--mode must be edge or corner, got {mode!r}")
-    edge_only = {"--controller-params": controller_params is not None,
-                 "--coulomb": coulomb is not None, "--input-noise": input_noise is not None,
+    edge_only = {"--coulomb": coulomb is not None, "--input-noise": input_noise is not None,
                  "--gyro-noise": gyro_noise is not None, "--tilt-noise": tilt_noise is not None,
                  "--wheel-noise": wheel_noise is not None,
                  "--quantization": quantization is not None, "--delay": delay is not None,
                  "--no-noise": no_noise, "--no-friction": no_friction}
     corner_only = {"--duration": duration is not None, "--offset-deg": offset_deg is not None,
-                   "--integrator": integrator, "--log-imu": log_imu, "--mcap": mcap is not None}
+                   "--integrator/--no-integrator": integrator is not None,
+                   "--setpoint-deg": setpoint_deg is not None, "--log-imu": log_imu,
+                   "--mcap": mcap is not None}
     wrong = [k for k, used in (edge_only if mode == "corner" else corner_only).items() if used]
     if wrong:
         other = "edge" if mode == "corner" else "corner"
         raise CubliError(f"{', '.join(wrong)} only appl{'ies' if len(wrong) == 1 else 'y'} "
                          f"to --mode {other} (this is --mode {mode})")
     if mode == "corner":
-        _corner(design, output, params, seed, 10.0 if duration is None else duration,
-                offset_deg or "2,0", integrator, log_imu, mcap, force)
+        _corner(design, output, params, controller_params, seed,
+                10.0 if duration is None else duration, offset_deg or "2,0",
+                True if integrator is None else integrator, setpoint_deg, log_imu, mcap, force)
         return
     if design is None:
         raise CubliError("edge mode needs a design file: cubli-sysid simulate DESIGN -o OUT")
@@ -113,29 +122,37 @@ def _print_edge_summary(result: SimResult, output: Path) -> None:
     out.print(f"wrote {output}", markup=False, soft_wrap=True)
 
 
-def _corner(design, output, params, seed, duration, offset_deg, integrator, log_imu, mcap,
-            force):
-    """``--mode corner``: the 3D simulator of :mod:`cubli_sysid.simulation3d`."""
+def _pitch_roll(option: str, text: str) -> tuple[float, float]:
+    """``PITCH,ROLL`` in degrees (CubliError naming ``option``)."""
+    try:
+        b, g = (float(v) for v in text.split(","))
+    except ValueError:
+        raise CubliError(f"{option} takes PITCH,ROLL in degrees, got {text!r}") from None
+    return b, g
+
+
+def _corner(design, output, params, controller_params, seed, duration, offset_deg, integrator,
+            setpoint_deg, log_imu, mcap, force):
+    """``--mode corner``: the 3D simulator of :mod:`cubli_sysid.corner.simulation`."""
     from cubli_sysid.corner.simulation import CornerSettings
     from cubli_sysid.workflows.simulate import run_corner_simulation, summary
 
-    try:
-        b, g = (float(v) for v in offset_deg.split(","))
-    except ValueError:
-        raise CubliError(f"--offset-deg takes PITCH,ROLL in degrees, got {offset_deg!r}") from None
+    b, g = _pitch_roll("--offset-deg", offset_deg)
+    setpoint = None if setpoint_deg is None else _pitch_roll("--setpoint-deg", setpoint_deg)
     suffix = Path(output).suffix.lower()
     if suffix not in (".h5", ".hdf5"):
         raise CubliError(f"output {output}: corner mode writes HDF5 (.h5 or .hdf5); "
                          "add --mcap FILE.mcap for a ROS 2 log as well")
     settings = CornerSettings(duration=duration, initial_offset_deg=(b, g),
-                              integrator=integrator, log_imu=log_imu)
+                              integrator=integrator, setpoint_deg=setpoint, log_imu=log_imu)
     result = run_corner_simulation(
         output, params_path=params, design_path=design, settings=settings, seed=seed,
-        force=force, mcap_output=mcap)
+        force=force, mcap_output=mcap, controller_params_path=controller_params)
     s = summary(result)
     out.print(f"corner: simulated {s['duration_s']:.1f} s ({s['samples']} samples, "
               f"{s['segments']} segment(s)); equilibrium (yaw, pitch, roll) = "
               f"({s['equilibrium_deg']}) deg", markup=False, soft_wrap=True)
+    out.print(f"balance point: {s['balance_point']}", markup=False, soft_wrap=True)
     out.print(f"max tilt from equilibrium {s['max_tilt_deg']:.3g} deg, rms current "
               f"{s['u_rms_A']:.3g} A, saturated {100 * s['saturated_fraction']:.2g} % of samples",
               markup=False, soft_wrap=True)

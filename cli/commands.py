@@ -5,6 +5,7 @@ from __future__ import annotations
 from .cmd_demo import demo
 from .cmd_design import design
 from .cmd_estimate import estimate, inspect
+from .cmd_export import export
 from .cmd_fit import fit
 from .cmd_report import report
 from .cmd_simulate import simulate
@@ -17,6 +18,7 @@ SHORT_HELP = {
     "estimate": "FRFs with noise and total variances from logs (eqs. 26-30).",
     "fit": "Fit the physical parameters by maximum likelihood (eq. 31).",
     "report": "Write an HTML or PDF report of an FRF and its fit.",
+    "export": "Export FRFs, fitted models and LQR gains (MATLAB, CSV, C, ROS 2).",
     "demo": "Run design, simulate, estimate, fit and report end to end.",
 }
 
@@ -27,5 +29,6 @@ COMMANDS = [
     ("estimate", estimate),
     ("fit", fit),
     ("report", report),
+    ("export", export),
     ("demo", demo),
 ]

@@ -1,12 +1,16 @@
 """Entry point of the ``cubli-sysid`` command line.
 
 Errors follow one pattern: a problem the user caused (:class:`cubli_sysid.CubliError`,
-a missing file, a bad option) prints one line on stderr and exits with code 2, without
-a traceback; ``--debug`` (or ``CUBLI_SYSID_DEBUG=1``) shows the traceback.
+a missing file, a bad option, any OSError such as a full disk or a read-only file system,
+running out of memory) prints one line on stderr and exits with code 2, without a
+traceback; ``--debug`` (or ``CUBLI_SYSID_DEBUG=1``) shows the traceback. Ctrl-C (exit
+130), SIGTERM (143) and SIGHUP (129) stop the command after removing its unfinished
+outputs.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 import traceback
 import warnings
@@ -16,7 +20,7 @@ import typer
 from cubli_sysid import CubliError, CubliWarning, __version__
 
 from . import commands
-from ._common import err, state
+from ._common import Terminated, err, state, terminating_signals
 
 
 def _exception_modules() -> list:
@@ -63,7 +67,10 @@ app = typer.Typer(
 
 def _version(value: bool) -> None:
     if value:
+        from cubli_sysid.io.versions import library_versions
+
         print(f"cubli-sysid {__version__}")
+        print("with " + ", ".join(f"{k} {v}" for k, v in library_versions().items()))
         raise typer.Exit()
 
 
@@ -98,13 +105,21 @@ def _fail(message: str, code: int = 2) -> None:
     sys.exit(code)
 
 
+def _os_error_text(exc: OSError) -> str:
+    """One line for an OSError: what went wrong and on which file."""
+    what = exc.strerror or str(exc) or type(exc).__name__
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{what}: {' -> '.join(names)}" if names else what
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the command line; exit code 0 on success, 2 on user error, 1 on internal error."""
     warnings.showwarning = _show_warning
     if argv is None and "--debug" in sys.argv[1:]:
         state["debug"] = True
     try:
-        rv = app(args=argv, prog_name="cubli-sysid", standalone_mode=False)
+        with terminating_signals():
+            rv = app(args=argv, prog_name="cubli-sysid", standalone_mode=False)
     except _NO_ARGS as exc:  # bare ``cubli-sysid``: the help, not an error
         print(exc.format_message())
         sys.exit(0)
@@ -117,12 +132,19 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         err.print("cubli-sysid: interrupted; no partial output was left", markup=False)
         sys.exit(130)
+    except Terminated as exc:
+        err.print(f"cubli-sysid: terminated by {signal.Signals(exc.signum).name}; no partial "
+                  "output was left", markup=False)
+        sys.exit(128 + exc.signum)
     except CubliError as exc:
         _fail(" ".join(str(exc).split()) or type(exc).__name__)
     except _CLICK_ERRORS as exc:
         _fail(exc.format_message())
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        _fail(f"{exc.strerror}: {exc.filename}")
+    except OSError as exc:  # file name too long, read-only file system, I/O error...
+        _fail(_os_error_text(exc))
+    except MemoryError:
+        _fail("out of memory: the input needs more memory than this machine gives; nothing "
+              "was written")
     except Exception as exc:  # a bug: say so, without hiding it
         if state["debug"]:
             traceback.print_exc()

@@ -381,3 +381,206 @@ PLOTTERS = {
     "correlation": correlation_figure,
     "detection": detection_figure,
 }
+
+
+# --------------------------------------------------------------------------- notebook figures
+
+
+def frf_overview_figure(
+    f: np.ndarray,
+    G: np.ndarray,
+    var_total: np.ndarray,
+    var_noise: np.ndarray | None,
+    labels: Sequence[str],
+    units: Sequence[str] = (),
+    G_model: np.ndarray | None = None,
+    title: str = "FRF",
+    model_label: str = "model",
+    std_label: str = "total std",
+) -> Figure:
+    """Magnitude and phase of several FRF elements, one row each (for notebooks).
+
+    Parameters
+    ----------
+    f : ndarray, shape (F,)
+        Frequencies [Hz].
+    G : ndarray, shape (n, F), complex
+        Measured FRF of each element.
+    var_total : ndarray, shape (n, F)
+        Variance of each element (drawn as a standard deviation, labelled ``std_label``).
+    var_noise : ndarray, shape (n, F), optional
+        Noise variance (drawn as the noise standard deviation).
+    labels : sequence of str, length n
+        Element names (``output`` or ``output/input``).
+    units : sequence of str, optional
+        Unit of each element (the dB reference).
+    G_model : ndarray, shape (n, F), complex, optional
+        Model FRF at the same lines (drawn with the absolute error).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``n`` rows of (magnitude [dB], phase [deg]) axes sharing the frequency axis.
+    """
+    f = np.asarray(f, dtype=float)
+    G = np.atleast_2d(G)
+    n = G.shape[0]
+    units = list(units) + [""] * (n - len(units))
+    fig = Figure(figsize=(10.0, 2.6 * n + 0.8), layout="constrained")
+    axs = fig.subplots(n, 2, sharex=True, squeeze=False)
+    for i in range(n):
+        ax = axs[i, 0]
+        Gm = None if G_model is None else np.atleast_2d(G_model)[i]
+        ax.semilogx(f, _db_amplitude(G[i]), "o-", color=COLORS["G"], ms=3, lw=1.0,
+                    label=r"$|\hat G|$ measured")
+        ax.semilogx(f, _db_power(np.atleast_2d(var_total)[i]), "s", color=COLORS["total"],
+                    ms=2.5, label=std_label)
+        if var_noise is not None:
+            ax.semilogx(f, _db_power(np.atleast_2d(var_noise)[i]), "^", color=COLORS["noise"],
+                        ms=2.5, label="noise std")
+        if Gm is not None:
+            ax.semilogx(f, _db_amplitude(Gm), "-", color=COLORS["model"], lw=1.2,
+                        label=model_label)
+            ax.semilogx(f, _db_amplitude(G[i] - Gm), "d", color=COLORS["error"], ms=2.5,
+                        label=r"$|\hat G - G_{model}|$")
+        ax.set_ylabel(f"dB re 1 {units[i]}" if units[i] else "magnitude [dB]")
+        ax.grid(True, alpha=0.3)
+        ax.set_title(labels[i], fontsize=9, loc="left")
+        draw_phase(axs[i, 1], f, G[i], Gm)
+    axs[0, 0].legend(fontsize=7, loc="lower left", ncol=2)
+    for ax in axs[-1]:
+        ax.set_xlabel("frequency [Hz]")
+    fig.suptitle(title)
+    return fig
+
+
+def residual_figure(
+    f: np.ndarray, residuals: np.ndarray, labels: Sequence[str],
+    title: str = "normalized residuals",
+) -> Figure:
+    """Real and imaginary parts of normalized fit residuals per element, with +-2 lines.
+
+    Parameters
+    ----------
+    f : ndarray, shape (F,)
+        Frequencies [Hz].
+    residuals : ndarray, shape (n, F), complex
+        ``(G_hat - G_model) / sqrt(var)``. For a correct model each part has a variance
+        of about 1/2; the dashed lines mark two of its standard deviations,
+        ``+-sqrt(2)``.
+    labels : sequence of str, length n
+    """
+    f = np.asarray(f, dtype=float)
+    r = np.atleast_2d(residuals)
+    n = r.shape[0]
+    fig = Figure(figsize=(8.0, 2.0 * n + 0.8), layout="constrained")
+    axs = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    for ax, ri, lab in zip(axs, r, labels, strict=False):
+        ax.semilogx(f, ri.real, "o", ms=3.5, color=COLORS["model"], label="real part")
+        ax.semilogx(f, ri.imag, "s", ms=3.0, color=COLORS["total"], label="imaginary part")
+        for y in (-np.sqrt(2.0), 0.0, np.sqrt(2.0)):
+            ax.axhline(y, color="0.5", lw=0.8, ls="--" if y else "-")
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    axs[0].legend(fontsize=7, ncol=2, loc="lower left", bbox_to_anchor=(0.0, 1.0))
+    axs[-1].set_xlabel("frequency [Hz]")
+    fig.suptitle(title)
+    return fig
+
+
+# --------------------------------------------------------------------------- MIMO figures
+
+
+def frf_grid_figure(
+    f: np.ndarray,
+    G: np.ndarray,
+    var_total: np.ndarray,
+    var_noise: np.ndarray,
+    outputs: Sequence[str],
+    inputs: Sequence[str],
+    units: Sequence[str] = (),
+    title: str = "FRF",
+    figsize: tuple[float, float] | None = None,
+) -> Figure:
+    """Paper Fig. 8 for every input-output pair of a MIMO FRF, as a grid.
+
+    Rows are outputs, columns inputs. Each cell shows ``|G_hat|`` (green), the total
+    (red) and noise (light blue) standard deviations in dB; the total over noise variance
+    ratio of the cell is in its top corner (median over the lines).
+
+    Parameters
+    ----------
+    f : ndarray, shape (F,)
+        Frequencies [Hz].
+    G : ndarray, shape (ny, nu, F), complex
+    var_total, var_noise : ndarray, shape (ny, nu, F)
+    outputs, inputs : sequence of str
+        Row and column names.
+    units : sequence of str, optional
+        FRF unit of each row (the dB reference).
+    """
+    f = np.asarray(f, dtype=float)
+    G = np.asarray(G)
+    ny, nu = G.shape[:2]
+    units = list(units) + [""] * (ny - len(units))
+    fig = Figure(figsize=figsize or (8.27, min(2.0 * ny + 1.2, 11.0)))
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.07, top=0.93, hspace=0.12,
+                        wspace=0.08)
+    axs = fig.subplots(ny, nu, sharex=True, sharey="row", squeeze=False)
+    for i in range(ny):
+        for j in range(nu):
+            ax = axs[i, j]
+            ax.semilogx(f, _db_amplitude(G[i, j]), "o-", color=COLORS["G"], ms=2.0, lw=0.7)
+            ax.semilogx(f, _db_power(var_total[i, j]), "s", color=COLORS["total"], ms=1.6)
+            ax.semilogx(f, _db_power(var_noise[i, j]), "^", color=COLORS["noise"], ms=1.6)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.nanmedian(10 * np.log10(var_total[i, j] / var_noise[i, j]))
+            ax.text(0.98, 0.95, f"{ratio:+.1f} dB", transform=ax.transAxes, ha="right",
+                    va="top", fontsize=6, color=COLORS["ratio"])
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=6)
+            if i == 0:
+                ax.set_title(f"from {inputs[j]}", fontsize=8)
+            if j == 0:
+                u = units[i]
+                ax.set_ylabel(f"{outputs[i]}\n[dB re 1 {u}]" if u else outputs[i], fontsize=7)
+        axs[-1, 0].set_xlabel("frequency [Hz]", fontsize=7)
+    axs[0, 0].legend([r"$|\hat G|$", r"$\hat\sigma_G$ total", r"$\hat\sigma_{G,n}$ noise"],
+                     fontsize=6, loc="lower left", bbox_to_anchor=(0.0, 1.15), ncol=3,
+                     frameon=False)
+    fig.suptitle(title)
+    return fig
+
+
+def condition_figure(f: np.ndarray, cond: np.ndarray, cond_mean: np.ndarray | None = None,
+                     warn: float | None = None,
+                     title: str = "condition number of the input spectra") -> Figure:
+    """The 2-norm condition number of the input-spectra matrix U at every line.
+
+    Parameters
+    ----------
+    f : ndarray (F,)
+        Frequencies [Hz].
+    cond : ndarray (F,)
+        Largest over the realizations of ``cond U^[r]``.
+    cond_mean : ndarray (F,), optional
+        Of the realization-mean ``U_R``.
+    warn : float, optional
+        The level above which the estimate warns (dashed line).
+    """
+    fig = Figure(figsize=(8.0, 3.0), layout="constrained")
+    ax = fig.subplots()
+    ax.loglog(f, cond, "o", ms=3.5, color=COLORS["total"], label=r"max$_r$ cond $U^{[r]}$")
+    if cond_mean is not None:
+        ax.loglog(f, cond_mean, "-", lw=1.0, color=COLORS["model"], label=r"cond $U_R$")
+    if warn is not None:
+        ax.axhline(warn, color="0.4", ls="--", lw=0.8, label="warning level")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("condition number")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.suptitle(title)
+    return fig
+
+
+PLOTTERS.update({"frf_grid": frf_grid_figure, "condition": condition_figure})

@@ -93,7 +93,7 @@ def test_every_command_has_help(cli, name):
 def test_version(cli):
     r = cli("--version")
     assert r.code == 0 and r.stderr == ""
-    assert r.stdout.strip() == f"cubli-sysid {version('cubli-sysid')}"
+    assert r.stdout.splitlines()[0] == f"cubli-sysid {version('cubli-sysid')}"
     assert __version__ == version("cubli-sysid")
 
 
@@ -107,7 +107,7 @@ def test_python_dash_m_version(tmp_path):
     r = subprocess.run([sys.executable, "-m", "cubli_sysid", "--version"], capture_output=True,
                        text=True, timeout=120, cwd=tmp_path, env=_subprocess_env())
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == f"cubli-sysid {__version__}"
+    assert r.stdout.splitlines()[0] == f"cubli-sysid {__version__}"
 
 
 def test_python_dash_m_usage_error_is_one_line(tmp_path):

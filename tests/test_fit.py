@@ -252,7 +252,7 @@ def test_weighting_refusals():
 
 
 def test_json_contract_round_trip(frf, tmp_path):
-    res = fit_frf(frf, frf_file="frf.h5", frf_sha256="0" * 64)
+    res = fit_frf(frf, frf_file="frf.h5", frf_sha256="0" * 64, cost="paper")
     p = write_fit_json(tmp_path / "fit.json", res)
     doc = read_fit_json(p)
     assert doc["schema"] == "cubli-sysid/fit" and doc["schema_version"] == 1

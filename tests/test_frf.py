@@ -167,7 +167,7 @@ def test_matches_plain_loop_implementation():
     for rz in reals:  # a nonlinearity makes the total variance differ from the noise one
         rz["omega_w"] = rz["omega_w"] + 0.3 * rz["u"] ** 2 + 0.01 * rng.standard_normal(
             rz["u"].size)
-    frf = estimate_frf(d, reals)
+    frf = estimate_frf(d, reals, transient="skip")  # eqs. (26)-(30) as written
     G, cn, ct = plain_estimator(d, reals)
     assert rel(frf.G[:, 0], G) < 1e-6
     assert rel(frf.cov_noise, cn) < 1e-6

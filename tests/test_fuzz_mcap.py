@@ -263,3 +263,119 @@ def test_fuzz_mcap_readers(corpus, tmp_path):
 def test_fuzz_mcap_readers_many(corpus, tmp_path):
     outcome = fuzz(corpus, tmp_path, 3000)
     assert outcome["cases"] >= 3000
+
+
+# --------------------------------------------------------------------------- CRC-valid chunks
+#
+# Issue 15: arbitrary bytes behind a valid CRC. A chunk's decompressed records are mutated
+# (or replaced by random bytes), compressed again (zstd, lz4 or none) with the right size and
+# CRC, and spliced back into the file; the reader must refuse with a one-line CubliError or
+# read values, never a traceback or a hang, under the limits of tests/hostile.py.
+
+CHUNK_OPS = st.one_of(
+    st.tuples(st.just("flip"), _pos, st.integers(1, 255)),
+    st.tuples(st.just("truncate"), _pos),
+    st.tuples(st.just("dup_bytes"), _pos, st.integers(1, 512), _pos),
+    st.tuples(st.just("drop_bytes"), _pos, st.integers(1, 512)),
+    st.tuples(st.just("u32"), _pos, st.sampled_from([0, 1, 2**31, 2**32 - 1, 2**16])),
+    st.tuples(st.just("random"), st.integers(0, 4096), st.integers(0, 2**32 - 1)),
+)
+CHUNK_CASE = st.tuples(st.sampled_from(["chunks.mcap", "lz4.mcap", "json.mcap"]),
+                       st.integers(0, 50),
+                       st.sampled_from(["zstd", "lz4", ""]),
+                       st.lists(CHUNK_OPS, min_size=1, max_size=3))
+
+
+def _chunk_mutate(raw: bytes, ops: list[tuple]) -> bytes:
+    b = bytearray(raw)
+    for op in ops:
+        if op[0] == "u32":  # a length or count field set to an extreme
+            if len(b) >= 4:
+                at = op[1] % (len(b) - 3)
+                b[at:at + 4] = struct.pack("<I", op[2])
+        elif op[0] == "random":
+            b = bytearray(np.random.default_rng(op[2]).bytes(op[1]))
+        else:
+            b = bytearray(mutate(bytes(b), [], [op]))
+    return bytes(b)
+
+
+def crc_valid_file(data: bytes, which: int, compression: str, ops: list[tuple]) -> bytes:
+    """``data`` with its chunk number ``which`` mutated inside, CRC and sizes set right."""
+    import zlib
+
+    import lz4.frame
+    import zstandard
+
+    from cubli_sysid.io.mcap_records import chunk_pieces, parse_chunk
+
+    spans = [s for s in record_spans(data) if data[s[0]] == 0x06]
+    a, e = spans[which % len(spans)]
+    head = parse_chunk(memoryview(data), a, e - a - 9)
+    raw = b"".join(chunk_pieces(head, memoryview(data)[head.data_start:head.data_start
+                                                       + head.data_length]))
+    new = _chunk_mutate(raw, ops)
+    comp = {"zstd": lambda x: zstandard.ZstdCompressor().compress(x),
+            "lz4": lambda x: lz4.frame.compress(x), "": lambda x: x}[compression](new)
+    st0, en0 = struct.unpack_from("<QQ", data, a + 9)
+    body = (struct.pack("<QQQI", st0, en0, len(new), zlib.crc32(new))
+            + struct.pack("<I", len(compression)) + compression.encode()
+            + struct.pack("<Q", len(comp)) + comp)
+    return data[:a] + struct.pack("<BQ", 0x06, len(body)) + body + data[e:]
+
+
+def chunk_job(path: str, design: str) -> None:
+    """One CRC-valid fuzz case (a tests/hostile.py job): load, then inspect."""
+    from cubli_sysid.io.hdf5 import read_design
+
+    d = read_design(design)
+    try:
+        exp = load_experiment([path], design=d)
+        assert len(exp.realizations) == d.realizations
+    finally:
+        info = inspect_log(path)
+        assert info["kind"] == "mcap"
+
+
+def fuzz_crc_valid_chunks(corpus, tmp: Path, n: int) -> dict:
+    from hostile import run_batch
+
+    from cubli_sysid.io.hdf5 import write_design
+
+    design = tmp / "design.h5"
+    write_design(design, corpus["design"], force=True)
+    cases: list = []
+
+    @settings(max_examples=n, deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(CHUNK_CASE)
+    def collect(case):
+        cases.append(case)
+
+    collect()
+    jobs = []
+    for i, (name, which, comp, ops) in enumerate(cases):
+        p = tmp / f"crc{i}.mcap"
+        p.write_bytes(crc_valid_file(corpus["files"][name], which, comp, ops))
+        jobs.append({"call": "test_fuzz_mcap:chunk_job", "args": [str(p), str(design)]})
+    res = run_batch(jobs, cwd=str(Path(__file__).parent), job_timeout=20)
+    outcome = {"cases": len(res), "ok": 0, "refused": 0}
+    for case, r in zip(cases, res, strict=True):
+        assert r["status"] in ("ok", "refused"), (case, r)
+        if r["status"] == "refused":
+            assert r["message"] and "\n" not in r["message"].strip(), (case, r)
+        assert r["seconds"] < 10, (case, r)
+        outcome[r["status"]] += 1
+    print(f"\nCRC-valid chunk fuzz: {outcome}")
+    return outcome
+
+
+def test_fuzz_crc_valid_chunk_payloads(corpus, tmp_path):
+    outcome = fuzz_crc_valid_chunks(corpus, tmp_path, 80)
+    assert outcome["cases"] >= 80 and outcome["refused"] > 0
+
+
+@pytest.mark.slow
+def test_fuzz_crc_valid_chunk_payloads_many(corpus, tmp_path):
+    outcome = fuzz_crc_valid_chunks(corpus, tmp_path, 1500)
+    assert outcome["cases"] >= 1500

@@ -1,4 +1,6 @@
-"""Hardening (issue 8): every bad input a user can give, through the command line.
+"""Hardening (issue 8): every bad input a user can give, through the command line (each
+call under an address-space limit and a timeout; issue 15's cases are in
+``test_hardening_limits.py`` and ``test_hardening_fuzz.py``).
 
 Each case checks the contract: exit code 2, exactly one line on stderr naming the
 file/signal/topic/field and what is wrong, no traceback, nothing written (no output, no
@@ -21,6 +23,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import run_cli
+from hostile import limits_in_process
 from test_fuzz_mcap import record_spans
 
 from cubli_sysid.edge.simulation import simulate_edge
@@ -149,6 +153,17 @@ def base(tmp_path_factory):
 
     estimate_logs([d / "exp.h5"], output=d / "frf.h5")
     return {"dir": d, "design": design, "sim": res, "exp": res.experiment}
+
+
+@pytest.fixture
+def cli():
+    """The in-process command-line runner, each call under the hostile-case limits: an
+    address-space limit 2 GiB above the test process's size and a timeout
+    (:func:`hostile.limits_in_process`), so a bomb or a hang fails the test."""
+    def limited(*args):
+        with limits_in_process():
+            return run_cli(*args)
+    return limited
 
 
 @pytest.fixture

@@ -10,11 +10,11 @@ from cubli_sysid.io import mcap_fast, mcap_read
 from cubli_sysid.io.channels import channel_map_from_mapping, default_channel_map
 
 
-def stock(paths, chmap, monkeypatch):
-    """The stock (mcap_ros2) path alone."""
-    with monkeypatch.context() as m:
-        m.setattr(mcap_fast, "read_signals_fast", lambda *a, **k: None)
-        return mcap_read.read_signals(paths, chmap)
+def stock(paths, chmap, monkeypatch=None):
+    """The stock (mcap_ros2) decoders alone."""
+    from cubli_sysid.io.mcap_signals import read_mcap_signals
+
+    return read_mcap_signals(paths, chmap, mode="stock").signals
 
 
 def assert_same(a, b):
@@ -155,12 +155,12 @@ def test_unhandled_fields_fall_back(tmp_path, field):
         mcap_read.read_signals([p], cm)
 
 
-def test_big_endian_and_corrupt_chunk_fall_back(tmp_path, sim_mcap):
+def test_big_endian_read_fast_and_corrupt_chunk_refused(tmp_path, sim_mcap):
     from mcap.writer import Writer
 
     from cubli_sysid.io.mcap_ros2 import MSGDEFS
 
-    # big-endian CDR (valid for the stock decoder): not vouched for
+    # big-endian CDR (valid for the stock decoder): read by the vectorised decoder too
     p = tmp_path / "be.mcap"
     with open(p, "wb") as fh:
         w = Writer(fh)
@@ -176,10 +176,12 @@ def test_big_endian_and_corrupt_chunk_fall_back(tmp_path, sim_mcap):
         w.finish()
     cm = channel_map_from_mapping({"signals": {"theta_h": {"topic": "/cubli/tilt",
                                                            "field": "vector.x"}}})
-    assert mcap_fast.read_signals_fast([p], cm) is None
-    assert np.array_equal(mcap_read.read_signals([p], cm)["theta_h"].values,
-                          0.5 * np.arange(10))
-    # a corrupt byte inside a compressed chunk: None (the stock path skips and warns)
+    fast = mcap_fast.read_signals_fast([p], cm)
+    assert fast is not None
+    assert np.array_equal(fast["theta_h"].values, 0.5 * np.arange(10))
+    assert fast["theta_h"].t_ns.tolist() == [k * 10**9 for k in range(10)]
+    assert_same(fast, stock([p], cm))
+    # a corrupt byte inside a compressed chunk: no value from it, the file is refused
     data = bytearray(sim_mcap.read_bytes())
     from mcap.reader import make_reader
 
@@ -189,9 +191,11 @@ def test_big_endian_and_corrupt_chunk_fall_back(tmp_path, sim_mcap):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     assert mcap_fast.read_signals_fast([bad], default_channel_map()) is None
+    with pytest.raises(CubliError, match=f"chunk at byte {ci.chunk_start_offset}"):
+        mcap_read.read_signals([bad], default_channel_map())
 
 
-def test_json_mcap_falls_back(tmp_path):
+def test_json_mcap_read_fast(tmp_path):
     import json
 
     from mcap.writer import Writer
@@ -207,11 +211,11 @@ def test_json_mcap_falls_back(tmp_path):
         w.finish()
     cm = channel_map_from_mapping({"time": {"stamp": "log_time"},
                                    "signals": {"a": {"topic": "/x", "field": "v"}}})
-    assert mcap_fast.read_signals_fast([p], cm) is None
+    assert mcap_fast.read_signals_fast([p], cm)["a"].values.tolist() == [0, 1, 2, 3, 4]
     assert mcap_read.read_signals([p], cm)["a"].values.tolist() == [0, 1, 2, 3, 4]
 
 
-def test_short_messages_and_shared_topics_fall_back(tmp_path, monkeypatch):
+def test_short_messages_fall_back_and_shared_topics_read_fast(tmp_path, monkeypatch):
     from mcap.writer import Writer
     from mcap_ros2._dynamic import serialize_dynamic
 
@@ -241,10 +245,12 @@ def test_short_messages_and_shared_topics_fall_back(tmp_path, monkeypatch):
                     data = data[:-8]  # vector.z missing
                 w.add_message(cids[k % len(cids)], log_time=k, data=data, publish_time=k)
             w.finish()
-        assert mcap_fast.read_signals_fast([p], cm) is None
         if case == "short":
+            assert mcap_fast.read_signals_fast([p], cm) is None
             with pytest.raises(CubliError, match="does not decode"):
                 mcap_read.read_signals([p], cm)
-        else:
-            got = mcap_read.read_signals([p], cm)["theta_h"].values
-            assert got.tolist() == [0.25 * k for k in range(12)]
+        else:  # two channels on one topic: read fast, in file order
+            fast = mcap_fast.read_signals_fast([p], cm)
+            assert fast is not None
+            assert fast["theta_h"].values.tolist() == [0.25 * k for k in range(12)]
+            assert_same(fast, stock([p], cm))

@@ -382,15 +382,16 @@ def test_pdf_full_and_frf_only_pages(files, tmp_path):
         res = write_report(full, files / "frf.h5", files / "fit.json", files / "exp.h5")
     data = full.read_bytes()
     assert data.startswith(b"%PDF")
-    # summary text, 3 x Fig. 8, time domain, fit tables, correlation, reproducibility
-    assert pdf_pages(data) == 8 == res.pages
-    kinds = [k if k == "text" else p.key for k, p in report.pdf_layout(
+    # summary text, 3 x Fig. 8, time domain, fit tables with the correlation below them,
+    # reproducibility
+    assert pdf_pages(data) == 7 == res.pages
+    kinds = [p.kind if p.kind == "text" else p.plot.key for p in report.pdf_layout(
         report.collect_report(files / "frf.h5", files / "fit.json", files / "exp.h5"))]
-    assert kinds == ["text", "fig8-theta_h", "fig8-omega_h", "fig8-omega_w", "time", "text",
+    assert kinds == ["text", "fig8-theta_h", "fig8-omega_h", "fig8-omega_w", "time",
                      "correlation", "text"]
     # FRF only: summary text, 3 x Fig. 8, reproducibility
     c = report.collect_report(files / "frf.h5")
-    assert [k for k, _ in report.pdf_layout(c)] == ["text", "plot", "plot", "plot", "text"]
+    assert [p.kind for p in report.pdf_layout(c)] == ["text", "plot", "plot", "plot", "text"]
     # one output, no fit: summary text, Fig. 8, reproducibility
     only = tmp_path / "only.pdf"
     write_report(only, files / "tiny.h5")
@@ -408,9 +409,9 @@ def test_long_tables_flow_onto_more_pages():
     quality = {f"item_{i:03d}": i for i in range(150)}
     c = report.build_report(make_frf(G, quality=quality))
     layout = report.pdf_layout(c)
-    text_pages = [k for k, _ in layout if k == "text"]
+    text_pages = [p for p in layout if p.kind == "text"]
     assert len(text_pages) >= 3
-    lines = [ln.text for k, page in layout if k == "text" for ln in page]
+    lines = [ln.text for page in layout for ln in page.lines]
     assert sum(t.startswith("item_") for t in lines) == 150  # nothing lost at page breaks
 
 
@@ -529,7 +530,7 @@ def test_end_to_end_report_model_overlay_matches_the_data(cli, tmp_path):
                   "-o", d / "report.pdf")):
         r = cli(*args)
         assert r.code == 0, (args[0], r.stderr)
-    assert pdf_pages((d / "report.pdf").read_bytes()) == 8
+    assert pdf_pages((d / "report.pdf").read_bytes()) == 7
     c = report.collect_report(d / "frf.h5", d / "fit.json", d / "exp.h5")
     for p in c.section("frf").plots:
         e2 = np.abs(p.data["G"] - p.data["G_model"]) ** 2 / p.data["var_total"]

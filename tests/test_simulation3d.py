@@ -68,8 +68,8 @@ def test_integrator_removes_the_wheel_drift_of_a_tilt_bias():
         tr = res.truth[0]
         speeds[integ] = np.linalg.norm([np.mean(tr[f"omega_w{i}"][-250:]) for i in (1, 2, 3)])
         assert tilt_deg(res)[-250:].max() < 0.3
-    assert speeds[False] > 100.0
-    assert speeds[True] < 0.05 * speeds[False]
+    assert speeds[False] > 10.0
+    assert speeds[True] < 0.02 * speeds[False]
 
 
 def test_log_is_consistent_with_the_plant_and_the_estimator():
@@ -128,7 +128,7 @@ def test_corner_design_is_orthogonal_across_wheels():
     for ri in range(2):
         for k in range(d.lines.size):
             Uk = U[ri, :, :, k].T  # wheels x experiments
-            np.testing.assert_allclose(Uk @ Uk.conj().T, 3 * (N * d.amplitudes[k] / 2) ** 2
+            np.testing.assert_allclose(Uk @ Uk.conj().T, 3 * (N * d.amplitudes[0, k] / 2) ** 2
                                        * np.eye(3), atol=1e-9)
     np.testing.assert_allclose(d.phases[:, 0, :], small_design(R=2).phases)
     np.testing.assert_allclose(d.r_full(1, 2), np.tile(r[1, 2], (1, 3)))

@@ -12,7 +12,8 @@ def test_version(cli):
 def test_help_lists_every_command(cli):
     r = cli("--help")
     assert r.code == 0
-    for name in ("design", "simulate", "estimate", "fit", "report", "demo", "inspect"):
+    for name in ("design", "simulate", "estimate", "fit", "report", "export", "demo",
+                 "inspect"):
         assert name in r.stdout
 
 
@@ -20,7 +21,7 @@ def test_help_summaries_are_whole_sentences(cli):
     r = cli("--help")
     listing = r.stdout.split("Commands:", 1)[1]
     lines = [ln for ln in listing.splitlines() if ln.strip()]
-    assert len(lines) == 7
+    assert len(lines) == 8
     for ln in lines:
         assert ln.rstrip().endswith("."), ln
         assert not ln.rstrip().endswith("..."), ln

@@ -146,12 +146,13 @@ def test_simulate_with_binary_params_is_one_clear_line(cli, files, tmp_path):
 # --------------------------------------------------------------------------- 5. wrong kinds
 
 
-def test_estimate_corner_experiment_is_refused_as_corner(cli, files, tmp_path):
+def test_estimate_corner_experiment_with_an_edge_design_is_refused(cli, files, tmp_path):
+    # a corner log is estimated as a MIMO experiment (docs/corner.md); an edge design
+    # cannot be its design
     r = cli("estimate", str(files["corner"]), "--design", str(files["design"]), "-o",
             str(tmp_path / "f.h5"))
     assert r.code == 2
-    assert "corner (3-input) experiment" in r.stderr
-    assert "does not support corner experiments yet" in r.stderr
+    assert "a single-input design" in r.stderr and "/design3d" in r.stderr
     assert "channel map" not in r.stderr
 
 

@@ -76,8 +76,12 @@ def _zoh(A: np.ndarray, B: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray
 
 
 #: Bryson's-rule scales of the corner LQR: tilt [rad], housing rate [rad/s], wheel rate
-#: [rad/s], wheel angle integral [rad] and current [A].
-LQR3D_SCALES = {"tilt": 0.02, "omega_h": 0.5, "omega_w": 200.0, "integral": 100.0, "u": 1.0}
+#: [rad/s], wheel angle integral [rad] and current [A]. The tight wheel-rate and integral
+#: scales make the slow wheel-speed modes fast enough (|z| = 0.965 nominal) that the loop
+#: designed on the nominal model stays stable when the centre of mass is 10 deg off the
+#: model's and every inertia is 10 % off (largest |z| 0.983 at 7 deg, 0.995 at 10 deg);
+#: a loose wheel-rate scale (200 rad/s) loses stability at 2.75 deg.
+LQR3D_SCALES = {"tilt": 0.02, "omega_h": 0.5, "omega_w": 5.0, "integral": 2.0, "u": 1.0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,8 +137,9 @@ def lqr_corner(
     fs: float = 50.0,
     Q: np.ndarray | None = None,
     R: np.ndarray | None = None,
-    integrator: bool = False,
+    integrator: bool = True,
     Q_i: np.ndarray | None = None,
+    setpoint: np.ndarray | None = None,
 ) -> CornerLQR:
     """Discrete LQR of the corner on the reduced (controllable) system, section VI.
 
@@ -160,6 +165,10 @@ def lqr_corner(
         Add the wheel-angle integrators.
     Q_i : ndarray (3, 3), optional
         Integrator weight; default ``I / integral_scale^2``.
+    setpoint : (float, float), optional
+        Pitch and roll ``(beta, gamma)`` [rad] of the balance point the controller
+        regulates about; default the model's corner equilibrium. The gains are designed on
+        the model's linearisation either way.
     """
     if not (math.isfinite(fs) and fs > 0):
         raise CubliError(f"controller rate fs must be > 0 Hz, got {fs}")
@@ -190,4 +199,51 @@ def lqr_corner(
     K_i = Kc[:, 7:] if integrator else np.zeros((3, 3))
     if np.max(np.abs(poles)) >= 1.0:
         raise CubliError("corner LQR: closed loop is not stable (check parameters/weights)")
-    return CornerLQR(K, K_i, float(fs), lin.phi0, Tc, A_c, B_c, poles, integrator)
+    phi0 = lin.phi0
+    if setpoint is not None:
+        sp = np.asarray(setpoint, dtype=float)
+        if sp.shape != (2,) or not np.all(np.isfinite(sp)):
+            raise CubliError(f"corner LQR: the setpoint is (beta, gamma) [rad], got {setpoint}")
+        phi0 = np.array([phi0[0], sp[0], sp[1]])
+    return CornerLQR(K, K_i, float(fs), phi0, Tc, A_c, B_c, poles, integrator)
+
+
+def closed_loop_radius(plant: CornerParams, ctrl: CornerLQR) -> float:
+    """Spectral radius of the sampled loop of ``ctrl`` on ``plant``, momentum mode excluded.
+
+    The plant is linearised at its own corner equilibrium (eq. 21, yaw dropped) and
+    discretised with a zero-order hold at the controller rate; the state is fed back
+    exactly (``u = -K x - K_i xi``; the offset between the controller's setpoint and the
+    plant's balance point only shifts the steady state). The plant's conserved angular
+    momentum about the vertical gives one eigenvalue exactly 1 whatever the gain (its left
+    null vector ``n`` of :func:`controllable_basis` stays a left eigenvector of the closed
+    loop); the radius is that of the other modes, computed in the plant's canonical
+    coordinates ``[V, n]`` where the closed loop is block triangular.
+
+    Returns
+    -------
+    float
+        Below 1 when the controller stabilises the plant.
+    """
+    lin = linearize3d(plant)
+    Ad, Bd = _zoh(lin.A_hat, lin.B_hat, 1.0 / ctrl.fs)
+    V = controllable_basis(plant, lin.phi0)[:, :7]
+    A = Ad - Bd @ ctrl.K
+    if ctrl.integrator:
+        S = np.zeros((3, 8))
+        S[:, 5:8] = np.eye(3) / ctrl.fs
+        A = np.block([[A, -Bd @ ctrl.K_i], [S, np.eye(3)]])
+        V = scipy.linalg.block_diag(V, np.eye(3))
+    return float(np.max(np.abs(np.linalg.eigvals(V.T @ A @ V))))
+
+
+def check_stabilises(plant: CornerParams, ctrl: CornerLQR) -> float:
+    """:func:`closed_loop_radius`, or a one-line CubliError when it is not below 1."""
+    rho = closed_loop_radius(plant, ctrl)
+    if not rho < 1.0:
+        raise CubliError(
+            f"the corner LQR designed from the controller parameters does not stabilise this "
+            f"plant (closed-loop spectral radius {rho:.4f} >= 1 without the conserved-momentum "
+            "mode): the real Cubli would drift off or fall; reduce the plant/controller "
+            "mismatch")
+    return rho

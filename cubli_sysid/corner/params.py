@@ -210,6 +210,56 @@ class CornerParams:
 NOMINAL3D = CornerParams()
 
 
+#: Plausible range ``(low, high)`` of every entry of each 3D parameter [its unit]
+#: (``Theta_h``: of its eigenvalues; ``r_h``, ``r_w``: of each coordinate's magnitude);
+#: as :data:`cubli_sysid.edge.params.PLAUSIBLE`, values outside are typing or unit errors.
+PLAUSIBLE3D: dict[str, tuple[float, float]] = {
+    "Theta_h": (1e-7, 100.0),
+    "m_h": (1e-3, 1e3),
+    "r_h": (0.0, 10.0),
+    "m_w": (1e-3, 1e3),
+    "r_w": (0.0, 10.0),
+    "Theta_w": (1e-8, 10.0),
+    "Theta_w_t": (1e-8, 10.0),
+    "K_m": (1e-5, 10.0),
+    "C_w": (0.0, 1.0),
+    "g0": (0.1, 100.0),
+    "i_max": (1e-3, 1e3),
+}
+
+
+def check_plausible3d(p: CornerParams, origin: str = "parameters") -> CornerParams:
+    """``p`` if every parameter lies in its :data:`PLAUSIBLE3D` range.
+
+    Raises
+    ------
+    CubliError
+        ``ORIGIN: Theta_w = 1e-300 kg m^2 is outside the plausible range ...`` naming
+        the parameter (and the entry of a vector or matrix).
+    """
+    for name, (lo, hi) in PLAUSIBLE3D.items():
+        v = getattr(p, name)
+        if name == "Theta_h":
+            vals, what = np.linalg.eigvalsh(v), "eigenvalue"
+        elif name in ("r_h", "r_w"):
+            vals, what = np.abs(np.asarray(v, dtype=float)).ravel(), "coordinate magnitude"
+        else:
+            vals, what = np.atleast_1d(np.asarray(v, dtype=float)), "value"
+        bad = np.flatnonzero(~((vals >= lo) & (vals <= hi)))
+        if bad.size:
+            unit, meaning = PARAM3D_INFO[name]
+            which = "" if vals.size == 1 else f" ({what} {int(bad[0])})"
+            raise CubliError(f"{origin}: {name}{which} = {vals[bad[0]]:g} {unit} is outside "
+                             f"the plausible range {lo:g} .. {hi:g} {unit} ({meaning}); "
+                             "check its value and unit")
+    for i in range(3):  # a wheel stopped by friction within 1 ms: a unit error, and stiff
+        if p.C_w[i] > 0 and p.Theta_w[i] / p.C_w[i] < 1e-3:
+            raise CubliError(f"{origin}: wheel {i + 1}: Theta_w / C_w = "
+                             f"{p.Theta_w[i] / p.C_w[i]:.3g} s is not a plausible friction "
+                             "time constant (at least 0.001 s); check Theta_w and C_w")
+    return p
+
+
 def params3d_from_mapping(doc: Mapping, origin: str = "parameters") -> CornerParams:
     """Validate a parsed 3D parameter document (``[parameters]`` table; see the TOML file).
 

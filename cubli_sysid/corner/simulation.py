@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cubli_sysid.corner.control import CornerLQR, lqr_corner
+from cubli_sysid.corner.control import CornerLQR, check_stabilises, lqr_corner
 from cubli_sysid.corner.design import CornerDesign
 from cubli_sysid.corner.model import (
     _Scalar,
@@ -29,6 +29,7 @@ from cubli_sysid.corner.tilt import (
 )
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.excitation.orthogonal import OrthogonalDesign
 
 #: Logged signals of a corner experiment and their units.
 CORNER_SIGNAL_UNITS: dict[str, str] = {
@@ -88,7 +89,13 @@ class CornerSettings:
     tau_c : float
         Complementary-filter time constant [s].
     integrator : bool
-        Corner LQR with wheel-angle integrators.
+        Corner LQR with wheel-angle integrators (default): they regulate the Cubli about
+        its true balance point, wherever the model puts it. The run starts with them at
+        their steady state for the plant at rest there, as after a long balancing.
+    setpoint_deg : (float, float), optional
+        Pitch and roll of the balance point the controller regulates about [deg];
+        default the controller model's corner equilibrium. Without integrators a setpoint
+        off the plant's balance point leaves the wheels spinning at a constant speed.
     fall_angle_deg : float
         Tilt from upright at which the Cubli is considered fallen [deg] (the simulation
         stops with a CubliError).
@@ -109,7 +116,8 @@ class CornerSettings:
     wheel_noise: float = 5e-3
     input_noise: float = 0.0
     tau_c: float = 0.5
-    integrator: bool = False
+    integrator: bool = True
+    setpoint_deg: tuple[float, float] | None = None
     fall_angle_deg: float = 30.0
     log_imu: bool = False
 
@@ -130,7 +138,9 @@ class CornerSettings:
             raise CubliError(f"corner settings: substeps must be an integer >= 1, "
                              f"got {self.substeps!r}")
         for n, size in (("initial_offset_deg", 2), ("initial_omega_w", 3), ("acc_bias", 3),
-                        ("gyro_bias", 3)):
+                        ("gyro_bias", 3), ("setpoint_deg", 2)):
+            if getattr(self, n) is None and n == "setpoint_deg":
+                continue
             v = np.asarray(getattr(self, n), dtype=float)
             if v.shape != (size,) or not np.all(np.isfinite(v)):
                 raise CubliError(f"corner settings: {n} must be {size} finite numbers")
@@ -179,7 +189,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 def simulate_corner(
     params: CornerParams = NOMINAL3D,
-    design: CornerDesign | Design | None = None,
+    design: CornerDesign | OrthogonalDesign | Design | None = None,
     settings: CornerSettings = CornerSettings(),
     seed: int = 0,
     controller_params: CornerParams | None = None,
@@ -191,9 +201,10 @@ def simulate_corner(
     ----------
     params : CornerParams
         The plant.
-    design : CornerDesign or Design, optional
-        Excitation; a single-input :class:`~cubli_sysid.excitation.Design` is turned
-        into a :class:`CornerDesign` with :meth:`CornerDesign.from_design`. Without one
+    design : CornerDesign, OrthogonalDesign or Design, optional
+        Excitation: a 3-input orthogonal design (``design --inputs 3``), or a
+        single-input :class:`~cubli_sysid.excitation.Design`, turned into a
+        :class:`CornerDesign` with :meth:`CornerDesign.from_design`. Without one
         the Cubli balances unexcited for ``settings.duration``.
     settings : CornerSettings
     seed : int
@@ -210,23 +221,28 @@ def simulate_corner(
     Raises
     ------
     CubliError
-        If the Cubli falls (tilt beyond ``settings.fall_angle_deg``).
+        If the controller does not stabilise the plant (linearised sampled loop,
+        :func:`~cubli_sysid.corner.control.check_stabilises`; checked before simulating)
+        or the Cubli falls (tilt beyond ``settings.fall_angle_deg``).
     """
     if isinstance(design, Design):
         design = CornerDesign.from_design(design)
+    elif isinstance(design, OrthogonalDesign) and not isinstance(design, CornerDesign):
+        design = CornerDesign.of(design)
     layout = ImuLayout() if layout is None else layout
     cparams = params if controller_params is None else controller_params
     fs = design.fs if design is not None else settings.fs
     sched = _Schedule.build(design, settings, fs)
     n = sched.r_all.shape[0]
 
-    ctrl = lqr_corner(cparams, fs, integrator=settings.integrator)
+    ctrl, balance = _balancing_controller(params, cparams, settings, fs)
     est = TiltEstimator.from_layout(layout)
     noise = _CornerNoise.draw(np.random.default_rng(seed), n, layout, settings)
     phi_eq = corner_equilibrium(params)
     phi_init = phi_eq + np.radians([0.0, *settings.initial_offset_deg])
     x0 = state_from_euler(phi_init, omega_w=settings.initial_omega_w)
-    trace = _run_loop(params, ctrl, est, layout, settings, sched.r_all, noise, x0, fs)
+    trace = _run_loop(params, ctrl, est, layout, settings, sched.r_all, noise, x0, fs,
+                      np.asarray(balance["integrator_start"]))
     realizations, truth, imu, info = _split_segments(trace, sched, design is not None, fs)
 
     metadata = {
@@ -237,7 +253,9 @@ def simulate_corner(
         "controller_params": cparams.as_dict(),
         "controller": {"K": ctrl.K.tolist(), "K_i": ctrl.K_i.tolist(), "fs": fs,
                        "integrator": ctrl.integrator,
-                       "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max())},
+                       "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max()),
+                       "plant_loop_radius": balance.pop("plant_loop_radius")},
+        "balance_point": balance,
         "equilibrium_deg": np.degrees(phi_eq).tolist(),
         "controller_equilibrium_deg": np.degrees(ctrl.phi0).tolist(),
         "max_tilt_deg": trace.max_tilt,
@@ -246,6 +264,38 @@ def simulate_corner(
         "samples_lead_in": sched.n_lead,
     }
     return CornerResult(fs, design, realizations, truth, imu, info, layout, metadata)
+
+
+def _balancing_controller(params: CornerParams, cparams: CornerParams,
+                          settings: CornerSettings, fs: float) -> tuple[CornerLQR, dict]:
+    """The corner LQR of ``cparams``, refused unless it stabilises ``params``, and how it
+    regulates the balance point (the ``balance_point`` metadata, JSON-friendly).
+
+    With integrators, their start ``xi0`` is the steady state for the plant at rest at its
+    balance point: ``K x_c + K_i xi0 = 0`` with ``x_c`` that point as the controller sees
+    it (so the run begins as after a long balancing, not with a jump of current).
+    """
+    sp = None if settings.setpoint_deg is None else np.radians(settings.setpoint_deg)
+    ctrl = lqr_corner(cparams, fs, integrator=settings.integrator, setpoint=sp)
+    rho = check_stabilises(params, ctrl)
+    offset = _wrap(corner_equilibrium(params)[1:] - ctrl.phi0[1:])
+    xi0 = np.zeros(3)
+    if ctrl.integrator:
+        xi0 = -np.linalg.lstsq(ctrl.K_i, ctrl.K[:, :2] @ offset, rcond=None)[0]
+        how = "wheel-angle integrators"
+        if sp is not None:
+            how += " about the given setpoint"
+    else:
+        how = "setpoint given" if sp is not None else "controller model's equilibrium"
+    return ctrl, {
+        "method": how,
+        "integrator": bool(ctrl.integrator),
+        "setpoint_deg": np.degrees(ctrl.phi0[1:]).tolist(),
+        "setpoint_source": "given" if sp is not None else "controller model",
+        "plant_offset_deg": np.degrees(offset).tolist(),
+        "integrator_start": xi0.tolist(),
+        "plant_loop_radius": rho,
+    }
 
 
 @dataclass(frozen=True)
@@ -334,8 +384,9 @@ class _CornerTrace:
 
 def _run_loop(params: CornerParams, ctrl: CornerLQR, est: TiltEstimator, layout: ImuLayout,
               settings: CornerSettings, r_all: np.ndarray, noise: _CornerNoise,
-              x: np.ndarray, fs: float) -> _CornerTrace:
-    """Run the sampled corner LQR on the nonlinear plant from state ``x``; raise on a fall."""
+              x: np.ndarray, fs: float, xi0: np.ndarray) -> _CornerTrace:
+    """Run the sampled corner LQR on the nonlinear plant from state ``x`` and integrator
+    state ``xi0``; raise on a fall."""
     n = r_all.shape[0]
     T = 1.0 / fs
     filt = ComplementaryFilter(T, settings.tau_c, params.g0)
@@ -351,7 +402,7 @@ def _run_loop(params: CornerParams, ctrl: CornerLQR, est: TiltEstimator, layout:
     imu_acc = np.empty((n, n_imu, 3)) if settings.log_imu else None
     imu_gyro = np.empty((n, n_imu, 3)) if settings.log_imu else None
     u_applied = np.zeros(3)
-    xi = np.zeros(3)
+    xi = np.array(xi0, dtype=float)
     w_prev = None
     max_tilt = 0.0
     n_sat = 0

@@ -41,6 +41,7 @@ from cubli_sysid.edge.simulation import (
     DEFAULT_START_TIME_NS,
     DEFAULT_TILT_NOISE,
     DEFAULT_WHEEL_NOISE,
+    ENGINES,
     MAX_DELAY_SAMPLES,
     SIGNALS,
     TOPICS,
@@ -50,6 +51,7 @@ from cubli_sysid.edge.simulation import (
     integrate_piecewise_constant,
     plant_params,
     simulate_edge,
+    simulate_edge_batch,
 )
 
 __all__ = [
@@ -100,4 +102,6 @@ __all__ = [
     "coulomb_equivalent_damping",
     "plant_params",
     "simulate_edge",
+    "simulate_edge_batch",
+    "ENGINES",
 ]

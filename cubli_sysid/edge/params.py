@@ -140,6 +140,82 @@ class EdgeParams:
 NOMINAL = EdgeParams()
 
 
+#: Plausible range ``(low, high)`` of each parameter [its unit] for a reaction-wheel
+#: pendulum, from a palm-sized one to a large lab rig: values outside (``Theta_w = 1e-300``,
+#: ``l_h = 1e6``) are typing or unit errors, and they make the models overflow. Parameter
+#: files and ``--fix`` values are checked against it (:func:`check_plausible`); the fit's
+#: search stays within a factor 1000 of its start.
+PLAUSIBLE: dict[str, tuple[float, float]] = {
+    "K_m": (1e-5, 10.0),
+    "C_w": (0.0, 1.0),
+    "Theta": (1e-7, 100.0),
+    "Theta_w": (1e-8, 10.0),
+    "m_h": (1e-3, 1e3),
+    "m_w": (1e-3, 1e3),
+    "l_h": (1e-4, 10.0),
+    "l_w": (1e-4, 10.0),
+    "g0": (0.1, 100.0),
+    "i_max": (1e-3, 1e3),
+    "C_c": (0.0, 10.0),
+    "tau": (0.0, 1.0),
+}
+
+
+def check_plausible_value(name: str, value: float, origin: str = "parameter") -> float:
+    """``value`` if it lies in the :data:`PLAUSIBLE` range of parameter ``name``.
+
+    Raises
+    ------
+    CubliError
+        ``ORIGIN: Theta_w = 1e-300 kg m^2 is outside the plausible range 1e-08 .. 10 ...``
+        (names without a range pass).
+    """
+    rng = PLAUSIBLE.get(name)
+    if rng is None:
+        return value
+    lo, hi = rng
+    if not (math.isfinite(value) and lo <= value <= hi):
+        unit = PARAM_INFO[name].unit
+        raise CubliError(f"{origin}: {name} = {value:g} {unit} is outside the plausible range "
+                         f"{lo:g} .. {hi:g} {unit} ({PARAM_INFO[name].meaning}); check its "
+                         "value and unit")
+    return value
+
+
+def check_plausible(params: EdgeParams, origin: str = "parameters",
+                    derived: bool = True) -> EdgeParams:
+    """``params`` if every value lies in its :data:`PLAUSIBLE` range and, with
+    ``derived``, the wheel's friction time constant and Coulomb deceleration are plausible
+    (:data:`MIN_WHEEL_TIME_CONSTANT`, :data:`MAX_COULOMB_DECELERATION`); CubliError naming
+    the first parameter that is not."""
+    for name, value in params.as_dict().items():
+        check_plausible_value(name, value, origin)
+    if not derived:
+        return params
+    if params.C_w > 0 and params.Theta_w / params.C_w < MIN_WHEEL_TIME_CONSTANT:
+        raise CubliError(
+            f"{origin}: Theta_w / C_w = {params.Theta_w / params.C_w:.3g} s is not a "
+            f"plausible wheel friction time constant (at least {MIN_WHEEL_TIME_CONSTANT:g} s; "
+            f"nominal {NOMINAL.Theta_w / NOMINAL.C_w:.3g} s); check Theta_w and C_w")
+    if params.C_c / params.Theta_w > MAX_COULOMB_DECELERATION:
+        raise CubliError(
+            f"{origin}: C_c / Theta_w = {params.C_c / params.Theta_w:.3g} rad/s^2 of "
+            f"Coulomb deceleration of the wheel is not plausible (above "
+            f"{MAX_COULOMB_DECELERATION:g} rad/s^2); check C_c and Theta_w")
+    return params
+
+
+#: Shortest plausible wheel friction time constant ``Theta_w / C_w`` [s] (nominal 11 s).
+#: Shorter ones are unit errors, and they make the wheel's dynamics stiff enough for the
+#: simulator's RK4 steps to run for hours.
+MIN_WHEEL_TIME_CONSTANT = 1e-3
+
+
+#: Largest plausible Coulomb deceleration ``C_c / Theta_w`` of the wheel [rad/s^2]: one
+#: that stops it from 100 rad/s in 0.1 s by dry friction alone (as stiff as the above).
+MAX_COULOMB_DECELERATION = 1e3
+
+
 # --------------------------------------------------------------------------- TOML files
 
 _SCHEMA = "cubli-sysid/edge-params"

@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from cubli_sysid.edge.control import lqr_edge
-from cubli_sysid.edge.model import closed_loop_spectral_radius, linearize, split_delay
+from cubli_sysid.edge.integrator import (  # noqa: F401 (integrate_...: public here too)
+    _RK4,
+    DEFAULT_FRICTION_EPS,
+    _Plant,
+    _rk4_substeps,
+    integrate_piecewise_constant,
+)
+from cubli_sysid.edge.model import closed_loop_spectral_radius, split_delay
 from cubli_sysid.edge.params import NOMINAL, EdgeParams
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
@@ -19,11 +28,6 @@ from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
 #: noise the nonlinear variance of G2 shows about 5 dB above the noise at low lines, as in
 #: paper Fig. 8; see docs/simulator.md).
 DEFAULT_COULOMB = 6.0e-4
-
-
-#: Default speed over which the Coulomb friction is smoothed, ``C_c tanh(omega_w / eps)``
-#: [rad/s].
-DEFAULT_FRICTION_EPS = 0.5
 
 
 #: Default std of the process noise on the applied current [A].
@@ -251,174 +255,6 @@ class SimResult:
         }
 
 
-# --------------------------------------------------------------------------- dynamics
-
-
-@dataclass(frozen=True)
-class _Plant:
-    """The edge dynamics written as ``A x + B i + c1 (sin th - th) + c2 tanh(w / eps)``.
-
-    This is :func:`cubli_sysid.models.rhs` split into its linearisation at upright and
-    the two scalar nonlinearities (the tests check the two agree to rounding).
-    """
-
-    A: np.ndarray
-    B: np.ndarray
-    c1: np.ndarray
-    c2: np.ndarray
-    inv_eps: float
-
-    @classmethod
-    def from_params(cls, params: EdgeParams, friction_eps: float) -> _Plant:
-        A, B = linearize(params)
-        a, w = 1.0 / params.Theta_hat, 1.0 / params.Theta_w
-        c1 = params.mgl * np.array([0.0, a, -a])
-        c2 = params.C_c * np.array([0.0, a, -(a + w)])
-        return cls(A, B, c1, c2, 1.0 / friction_eps)
-
-    @property
-    def friction(self) -> bool:
-        """True when the Coulomb friction is non-zero."""
-        return bool(self.c2[1] != 0.0)
-
-    def f(self, X: np.ndarray, current: np.ndarray) -> np.ndarray:
-        """``dx/dt`` for states ``X`` of shape (3, n) and applied currents (n,)."""
-        X = np.asarray(X, dtype=float)
-        th = X[0]
-        F = self.A @ X + self.B[:, None] * current
-        F += self.c1[:, None] * (np.sin(th) - th)
-        F += self.c2[:, None] * np.tanh(X[2] * self.inv_eps)
-        return F
-
-    def stiffness(self) -> float:
-        """Largest |eigenvalue| [1/s] of the linear part and of the friction slope."""
-        lam = float(np.max(np.abs(np.linalg.eigvals(self.A))))
-        return max(lam, abs(self.c2[2]) * self.inv_eps)
-
-
-class _RK4:
-    """Classical RK4 for ``n`` edge states at once, on preallocated buffers.
-
-    The state lives in rows 0-2 of a (5, n) buffer whose rows 3 and 4 hold
-    ``sin(theta_h)`` and ``tanh(omega_w / eps)``, so that one product with
-    ``[A - c1 e_0^T | c1 | c2]`` gives the derivative (the linear ``theta_h`` term of
-    ``A`` is replaced by the exact ``sin``).
-    """
-
-    def __init__(self, plant: _Plant, n: int) -> None:
-        A0 = plant.A.copy()
-        A0[:, 0] -= plant.c1
-        self.M = np.hstack([A0, plant.c1[:, None], plant.c2[:, None]])
-        self.B = plant.B[:, None].copy()
-        self.inv_eps = plant.inv_eps
-        self.friction = plant.friction
-        self.Z = np.zeros((5, n))       # current state (rows 0-2)
-        self.S = np.zeros((5, n))       # stage state
-        self.X = self.Z[:3]
-        self.K = np.empty((4, 3, n))    # the four stage derivatives
-        self.K_flat = self.K.reshape(4, 3 * n)
-        self._coef: dict[float, np.ndarray] = {}
-
-    def _f(self, Z: np.ndarray, out: np.ndarray, Bi: np.ndarray) -> None:
-        np.sin(Z[0], out=Z[3])
-        if self.friction:
-            t = Z[4]
-            np.multiply(Z[2], self.inv_eps, out=t)
-            np.tanh(t, out=t)
-        np.matmul(self.M, Z, out=out)
-        out += Bi
-
-    def step(self, Bi: np.ndarray, h: float) -> None:
-        """Advance the state in place by ``h`` [s] under the input term ``Bi = B i``."""
-        Z, S, X, K = self.Z, self.S, self.X, self.K
-        SX = S[:3]
-        coef = self._coef.get(h)
-        if coef is None:
-            coef = self._coef[h] = np.array([h / 6.0, h / 3.0, h / 3.0, h / 6.0])
-        self._f(Z, K[0], Bi)
-        np.multiply(K[0], 0.5 * h, out=SX)
-        SX += X
-        self._f(S, K[1], Bi)
-        np.multiply(K[1], 0.5 * h, out=SX)
-        SX += X
-        self._f(S, K[2], Bi)
-        np.multiply(K[2], h, out=SX)
-        SX += X
-        self._f(S, K[3], Bi)
-        X += (coef @ self.K_flat).reshape(X.shape)
-
-
-def _rk4_substeps(plant: _Plant, T: float, tau_f: float, minimum: int) -> list[tuple[float, int]]:
-    """Sub-step schedule of one sample: ``(h, 0)`` steps use the previous input."""
-    # RK4 is stable for h |lambda| < 2.78 on the real axis; keep h |lambda| <= 0.5.
-    m = max(minimum, int(math.ceil(T * plant.stiffness() / 0.5)))
-    if tau_f == 0.0:
-        return [(T / m, 1)] * m
-    m1 = max(1, int(math.ceil(m * tau_f / T)))
-    m2 = max(1, int(math.ceil(m * (T - tau_f) / T)))
-    return [(tau_f / m1, 0)] * m1 + [((T - tau_f) / m2, 1)] * m2
-
-
-def integrate_piecewise_constant(
-    params: EdgeParams,
-    x0: np.ndarray,
-    current: np.ndarray,
-    fs: float,
-    tau: float = 0.0,
-    friction_eps: float = DEFAULT_FRICTION_EPS,
-    substeps: int = 2,
-) -> np.ndarray:
-    """Integrate the nonlinear edge dynamics under a held (zero-order-hold) current.
-
-    The same integrator as :func:`simulate_edge`, open loop: ``current[k]`` is the
-    applied current over ``[k T + tau, (k+1) T + tau)`` (zero before ``tau``).
-
-    Parameters
-    ----------
-    params : EdgeParams
-        Plant (its ``C_c`` is used; its ``tau`` is not, see ``tau``).
-    x0 : ndarray, shape (3,) or (3, n)
-        Initial state(s) ``(theta_h [rad], omega_h [rad/s], omega_w [rad/s])``.
-    current : ndarray, shape (K,) or (K, n)
-        Held current of each sample [A].
-    fs : float
-        Sample rate [Hz].
-    tau : float
-        Input delay [s].
-    friction_eps : float
-        Coulomb friction smoothing speed [rad/s].
-    substeps : int
-        Minimum Runge-Kutta sub-steps per sample.
-
-    Returns
-    -------
-    ndarray, shape (K + 1, 3) or (K + 1, 3, n)
-        The state at ``t = 0, T, ..., K T``.
-    """
-    x0 = np.asarray(x0, dtype=float)
-    cur = np.asarray(current, dtype=float)
-    single = x0.ndim == 1
-    X = x0[:, None] if single else x0.copy()
-    cur = cur[:, None] if cur.ndim == 1 else cur
-    T = 1.0 / fs
-    d, tau_f = split_delay(tau, T)
-    plant = _Plant.from_params(params, friction_eps)
-    sched = _rk4_substeps(plant, T, tau_f, substeps)
-    n = cur.shape[0]
-    app = np.zeros((n + d + 1, X.shape[1]))
-    app[d + 1:] = cur
-    out = np.empty((n + 1,) + X.shape)
-    out[0] = X
-    rk = _RK4(plant, X.shape[1])
-    rk.X[...] = X
-    for k in range(n):
-        Bi = (rk.B * app[k], rk.B * app[k + 1])
-        for h, which in sched:
-            rk.step(Bi[which], h)
-        out[k + 1] = rk.X
-    return out[:, :, 0] if single else out
-
-
 def _stamps_ns(start_ns: int, n: np.ndarray, fs: float) -> np.ndarray:
     """Absolute instants [ns] of samples ``n`` (int array) of a log starting at ``start_ns``."""
     return start_ns + np.round(np.asarray(n, dtype=np.int64) * (1e9 / fs)).astype(np.int64)
@@ -475,6 +311,7 @@ def simulate_edge(
     controller_params: EdgeParams | None = None,
     settings: SimSettings | None = None,
     seed: int = 0,
+    engine: str = "numpy",
 ) -> SimResult:
     """Simulate the closed-loop edge experiment of a multisine design.
 
@@ -491,6 +328,11 @@ def simulate_edge(
         Noise, friction, integration and logging options (default :class:`SimSettings`).
     seed : int
         Seed of every random choice; the same seed gives the same data.
+    engine : {"numpy", "numba"}
+        ``"numpy"`` (default): the reference loop, vectorised over realizations.
+        ``"numba"``: the same loop compiled (:mod:`cubli_sysid.edge.fastsim`, 10 to 30 x
+        faster); equal to the reference to rounding (1e-9, not bit for bit), recorded
+        as ``metadata["engine"]``.
 
     Returns
     -------
@@ -502,27 +344,122 @@ def simulate_edge(
         The Cubli falls (``|theta_h| > settings.fall_limit``): the message names the
         realization and the time.
     """
+    return _simulate([design], [seed], params, controller_params, settings, engine)[0]
+
+
+#: Loop engines of :func:`simulate_edge` and :func:`simulate_edge_batch`.
+ENGINES: tuple[str, ...] = ("numpy", "numba")
+
+
+def simulate_edge_batch(
+    designs: Design | Sequence[Design],
+    seeds: Sequence[int],
+    params: EdgeParams = NOMINAL,
+    controller_params: EdgeParams | None = None,
+    settings: SimSettings | None = None,
+    engine: str = "numba",
+) -> list[SimResult]:
+    """Simulate many independent edge experiments at once (for Monte Carlo studies).
+
+    Experiment ``e`` is ``simulate_edge(designs[e], params, controller_params, settings,
+    seeds[e], engine)``: the same noise draws, the same result (bit for bit with the
+    ``"numba"`` engine, whose realizations are independent columns; to rounding with
+    ``"numpy"``). All realizations of all experiments run in one loop over the samples.
+
+    Parameters
+    ----------
+    designs : Design or sequence of Design
+        One design for every experiment, or one per seed (e.g. new random phases per
+        experiment). All must share ``fs`` and the realization length.
+    seeds : sequence of int
+        Seed of each experiment.
+    params, controller_params, settings
+        As :func:`simulate_edge`, common to all experiments.
+    engine : {"numba", "numpy"}
+        Default the compiled loop (its columns run on all cores).
+
+    Returns
+    -------
+    list of SimResult
+        In the order of ``seeds``.
+
+    Raises
+    ------
+    CubliError
+        Bad arguments, or an experiment falls (the message names the experiment, its
+        seed, the realization and the time).
+    """
+    seeds = list(seeds)
+    if not seeds:
+        raise CubliError("simulate_edge_batch: no seeds given")
+    designs = [designs] * len(seeds) if isinstance(designs, Design) else list(designs)
+    if len(designs) != len(seeds):
+        raise CubliError(f"simulate_edge_batch: {len(designs)} designs for {len(seeds)} seeds")
+    return _simulate(designs, seeds, params, controller_params, settings, engine)
+
+
+def _simulate(designs: list[Design], seeds: list[int], params: EdgeParams,
+              controller_params: EdgeParams | None, settings: SimSettings | None,
+              engine: str) -> list[SimResult]:
+    """Experiments ``(designs[e], seeds[e])`` with a common plant, in one loop."""
     settings = SimSettings() if settings is None else settings
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise CubliError(f"seed must be an integer >= 0, got {seed!r}")
-    seed = int(seed)
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise CubliError(f"seed must be an integer >= 0, got {seed!r}")
+    seeds = [int(s) for s in seeds]
+    if engine not in ENGINES:
+        raise CubliError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    d0 = designs[0]
+    if any(d.fs != d0.fs or d.samples_per_realization != d0.samples_per_realization
+           for d in designs):
+        raise CubliError("simulate_edge_batch: all designs must share fs and the "
+                         "realization length (samples_per_realization)")
     controller_params = NOMINAL if controller_params is None else controller_params
     plant_p = plant_params(params, settings)
-    fs = design.fs
+    fs = d0.fs
     K = _stabilising_gain(plant_p, controller_params, settings, fs)
-    R = design.realizations
-    n_real = design.samples_per_realization
     lead = int(round(settings.idle_before * fs))
     tail = int(round(settings.idle_after * fs))
-    n = lead + n_real + tail
+    n = lead + d0.samples_per_realization + tail
+    refs = [_block_reference(d, lead, n) for d in designs]
+    noises = [_SimNoise.draw(settings, s, n, d.realizations)
+              for d, s in zip(designs, seeds, strict=True)]
+    first = np.cumsum([0] + [d.realizations for d in designs])
+    if len(designs) == 1:
+        name = "realization {}".format
+    else:
+        def name(r: int) -> str:
+            e = int(np.searchsorted(first, r, side="right")) - 1
+            return f"experiment {e} (seed {seeds[e]}), realization {r - int(first[e])}"
 
-    # reference of each block (R, n): zero in the idle parts
-    ref = np.zeros((n, R))
-    ref[lead:lead + n_real] = np.tile(design.r(), (1, design.periods
-                                                   + design.transient_periods)).T
-    noise = _SimNoise.draw(settings, seed, n, R)
-    loop = _run_loop(plant_p, K, settings, fs, ref, noise, lead)
+    if engine == "numpy":
+        ref, noise = (refs[0], noises[0]) if len(refs) == 1 else \
+            (np.hstack(refs), _SimNoise.stack(noises))
+        loop = _run_loop(plant_p, K, settings, fs, ref, noise, lead, name)
+    else:
+        loop = _run_loop_compiled(plant_p, K, settings, fs, refs, noises, lead, name)
+    return [_sim_result(d, loop.columns(first[e], first[e + 1]), refs[e], noises[e], plant_p,
+                        controller_params, K, settings, seeds[e], lead, tail, engine)
+            for e, d in enumerate(designs)]
 
+
+def _block_reference(design: Design, lead: int, n: int) -> np.ndarray:
+    """Reference of each block (n, R) [A]: the realization after ``lead`` idle samples."""
+    ref = np.zeros((n, design.realizations))
+    ref[lead:lead + design.samples_per_realization] = np.tile(
+        design.r(), (1, design.periods + design.transient_periods)).T
+    return ref
+
+
+def _sim_result(design: Design, loop: _LoopTrace, ref: np.ndarray, noise: _SimNoise,
+                plant_p: EdgeParams, controller_params: EdgeParams, K: np.ndarray,
+                settings: SimSettings, seed: int, lead: int, tail: int,
+                engine: str) -> SimResult:
+    """The :class:`SimResult` of one experiment from its part of the loop trace."""
+    fs = design.fs
+    R = design.realizations
+    n = ref.shape[0]
+    n_real = design.samples_per_realization
     blocks = []
     for i in range(R):
         blocks.append({
@@ -536,6 +473,8 @@ def simulate_edge(
     block_offsets = np.arange(R, dtype=np.int64) * n
     metadata = _edge_metadata(design, loop, plant_p, controller_params, K, settings, seed,
                               lead, tail, block_offsets)
+    if engine != "numpy":  # the reference engine's metadata stay as they always were
+        metadata["engine"] = engine
     exp = Experiment(design=design, realizations=reals, fs=fs, units=dict(SIGNAL_UNITS),
                      metadata=metadata)
     return SimResult(
@@ -550,11 +489,18 @@ def simulate_edge(
         applied=np.ascontiguousarray(loop.applied.T),
         plant=plant_p,
         controller=controller_params,
-        K=K,
+        K=K.copy(),
         substeps=len(loop.sched),
         seed=seed,
         settings=settings,
     )
+
+
+@functools.lru_cache(maxsize=32)
+def _lqr_gain(controller_params: EdgeParams, fs: float) -> tuple[float, ...]:
+    """``lqr_edge(controller_params, fs).K``, kept for repeated simulations (it costs ~10 ms
+    for its loop margins, more than a compiled simulation of the default design)."""
+    return tuple(float(k) for k in lqr_edge(controller_params, fs).K)
 
 
 def _stabilising_gain(plant_p: EdgeParams, controller_params: EdgeParams,
@@ -566,7 +512,7 @@ def _stabilising_gain(plant_p: EdgeParams, controller_params: EdgeParams,
             f"receive delay + jitter ({settings.receive_delay + settings.receive_jitter} s) "
             f"must be below one sample period ({T} s)"
         )
-    K = np.asarray(lqr_edge(controller_params, fs).K, dtype=float)
+    K = np.array(_lqr_gain(controller_params, fs))
     if plant_p.tau * fs > MAX_DELAY_SAMPLES:
         raise CubliError(
             f"input delay tau = {plant_p.tau:g} s is {plant_p.tau * fs:.0f} samples at "
@@ -609,6 +555,15 @@ class _SimNoise:
         tilt0 = settings.initial_tilt * g_init.standard_normal(R)
         return cls(tilt0, w_proc, v_meas, delay_ns)
 
+    @classmethod
+    def stack(cls, noises: Sequence[_SimNoise]) -> _SimNoise:
+        """The loop's draws of several experiments side by side (realizations as columns;
+        without the receive delays)."""
+        return cls(np.concatenate([x.tilt0 for x in noises]),
+                   np.concatenate([x.w_proc for x in noises], axis=1),
+                   np.concatenate([x.v_meas for x in noises], axis=2),
+                   np.zeros((0, 0, len(TOPICS))))  # the loop does not use them
+
 
 @dataclass(frozen=True)
 class _LoopTrace:
@@ -632,10 +587,20 @@ class _LoopTrace:
         """Applied current of each sample (n, R) [A] (it acts ``tau`` later)."""
         return self.app[self.d + 1:]
 
+    def columns(self, start: int, stop: int) -> _LoopTrace:
+        """The trace of realizations ``start:stop`` (one experiment of a batch)."""
+        return _LoopTrace(self.states[:, :, start:stop], self.meas[:, :, start:stop],
+                          self.ucmd[:, start:stop], self.app[:, start:stop], self.d,
+                          self.sched)
+
 
 def _run_loop(plant_p: EdgeParams, K: np.ndarray, settings: SimSettings, fs: float,
-              ref: np.ndarray, noise: _SimNoise, lead: int) -> _LoopTrace:
-    """Run the sampled LQR loop on the nonlinear plant for the references ``ref`` (n, R)."""
+              ref: np.ndarray, noise: _SimNoise, lead: int,
+              name: Callable[[int], str] = "realization {}".format) -> _LoopTrace:
+    """Run the sampled LQR loop on the nonlinear plant for the references ``ref`` (n, R).
+
+    The numpy reference engine; ``name(r)`` words realization ``r`` in a fall's message.
+    """
     n, R = ref.shape
     T = 1.0 / fs
     plant = _Plant.from_params(plant_p, settings.friction_eps)
@@ -674,8 +639,39 @@ def _run_loop(plant_p: EdgeParams, K: np.ndarray, settings: SimSettings, fs: flo
             step(Bi[which], h)
         if (k + 1) % check_every == 0 or k == n - 1:
             lo = max(0, k + 1 - check_every)
-            _check_fall(states[lo:k + 1, 0], X, lo, lead, fs, limit)
+            _check_fall(states[lo:k + 1, 0], X, lo, lead, fs, limit, name)
     return _LoopTrace(states, meas, ucmd, app, d, sched)
+
+
+def _run_loop_compiled(plant_p: EdgeParams, K: np.ndarray, settings: SimSettings, fs: float,
+                       refs: list[np.ndarray], noises: list[_SimNoise], lead: int,
+                       name: Callable[[int], str] = "realization {}".format) -> _LoopTrace:
+    """:func:`_run_loop` by the compiled engine (:mod:`cubli_sysid.edge.fastsim`) for the
+    realizations of all ``refs`` (each (n, R_e)) and ``noises`` side by side.
+
+    The same schedule, inputs and noise; a fall raises the same error (the first sample
+    beyond the limit, the lowest realization at that sample).
+    """
+    from cubli_sysid.edge import fastsim  # imports numba: only when asked for
+
+    T = 1.0 / fs
+    plant = _Plant.from_params(plant_p, settings.friction_eps)
+    d, tau_f = split_delay(plant_p.tau, T)
+    sched = _rk4_substeps(plant, T, tau_f, settings.substeps)
+    states, meas, ucmd, app, first_bad, bad_value = fastsim.run_columns(
+        _RK4.stacked_matrix(plant), plant.B, K, np.concatenate([r.T for r in refs]),
+        np.concatenate([x.tilt0 for x in noises]),
+        np.concatenate([x.w_proc.T for x in noises]),
+        np.concatenate([x.v_meas.transpose(2, 0, 1) for x in noises]),
+        plant_p.i_max, settings.quantization, settings.fall_limit, plant.inv_eps,
+        plant.friction, sched, d)
+    fell = first_bad >= 0
+    if fell.any():
+        k = int(first_bad[fell].min())
+        r = int(np.flatnonzero(first_bad == k)[0])
+        raise _fall_error(k, name(r), float(bad_value[r]), lead, fs, settings.fall_limit)
+    return _LoopTrace(states.transpose(1, 2, 0), meas.transpose(1, 2, 0), ucmd.T, app.T, d,
+                      sched)
 
 
 def _edge_metadata(design: Design, loop: _LoopTrace, plant_p: EdgeParams,
@@ -708,7 +704,7 @@ def _edge_metadata(design: Design, loop: _LoopTrace, plant_p: EdgeParams,
 
 
 def _check_fall(theta: np.ndarray, X_next: np.ndarray, first: int, lead: int, fs: float,
-                limit: float) -> None:
+                limit: float, name: Callable[[int], str] = "realization {}".format) -> None:
     """Raise if ``|theta|`` (samples ``first...``, shape (m, R)) exceeds the fall limit."""
     bad = ~(np.abs(theta) <= limit)  # catches NaN too
     if not bad.any() and np.all(np.isfinite(X_next)) and np.all(np.abs(X_next[0]) <= limit):
@@ -721,11 +717,17 @@ def _check_fall(theta: np.ndarray, X_next: np.ndarray, first: int, lead: int, fs
         k = first + theta.shape[0]
         r = int(np.argmax(~(np.abs(X_next[0]) <= limit)))
         value = float(X_next[0, r])
+    raise _fall_error(k, name(int(r)), value, lead, fs, limit)
+
+
+def _fall_error(k: int, who: str, value: float, lead: int, fs: float,
+                limit: float) -> CubliError:
+    """The error of a fall of realization ``who`` at block sample ``k`` (tilt ``value``)."""
     t = (k - lead) / fs
     where = (f"{t:.2f} s after the start of its excitation" if t >= 0
              else f"{-t:.2f} s before the start of its excitation (idle lead-in)")
-    raise CubliError(
-        f"realization {int(r)}: the Cubli fell, |theta_h| = {abs(value):.3g} rad exceeds "
+    return CubliError(
+        f"{who}: the Cubli fell, |theta_h| = {abs(value):.3g} rad exceeds "
         f"the limit {limit:.3g} rad at {where} (sample {k - lead}); "
         + ("lower the excitation or check the plant and controller parameters" if t >= 0 else
            "it fell before any excitation: check the plant and controller parameters, the "

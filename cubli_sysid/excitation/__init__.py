@@ -18,6 +18,13 @@ from cubli_sysid.excitation.lines import (
     select_lines,
 )
 from cubli_sysid.excitation.multisine import Design, crest_factor, multisine
+from cubli_sysid.excitation.orthogonal import (
+    OrthogonalDesign,
+    OrthogonalSummary,
+    design_orthogonal,
+    minimize_crest_factor_shifted,
+    summarize_orthogonal,
+)
 from cubli_sysid.excitation.phases import (
     MINIMIZED_CREST,
     PHASE_TYPES,
@@ -46,4 +53,9 @@ __all__ = [
     "design_multisine",
     "DesignSummary",
     "summarize_design",
+    "OrthogonalDesign",
+    "OrthogonalSummary",
+    "design_orthogonal",
+    "minimize_crest_factor_shifted",
+    "summarize_orthogonal",
 ]

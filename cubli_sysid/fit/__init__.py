@@ -1,5 +1,6 @@
-"""Maximum-likelihood fit of physical parameters to an FRF (paper eq. 31)."""
+"""Maximum-likelihood fit of physical parameters to an FRF (sample ML, or paper eq. 31)."""
 
+from cubli_sysid.fit.crb import crb_from_covariance, crb_from_frf
 from cubli_sysid.fit.estimator import (
     DEFAULT_FREE,
     LOG_RANGE,
@@ -10,6 +11,7 @@ from cubli_sysid.fit.estimator import (
     resolve_free,
 )
 from cubli_sysid.fit.result import SCHEMA, SCHEMA_VERSION, FitResult
+from cubli_sysid.fit.sml import COSTS, sml_cost_closed_form
 from cubli_sysid.fit.validation import VERDICT_Z, cost_validation, nonlinear_ratio
 from cubli_sysid.fit.weighting import WEIGHTS, Weighting, bootstrap_total_weighting, make_weighting
 
@@ -31,4 +33,8 @@ __all__ = [
     "resolve_free",
     "fit_frf",
     "params_from_fit",
+    "COSTS",
+    "sml_cost_closed_form",
+    "crb_from_covariance",
+    "crb_from_frf",
 ]

@@ -1,4 +1,4 @@
-"""Maximum-likelihood fit of physical parameters to an FRF (paper eq. 31).
+"""Maximum-likelihood fit of physical parameters to an FRF (sample ML or paper eq. 31).
 
 The fit works on the elements of ``vec(G)`` (column-major, element ``(i, j)`` at
 ``i + ny j``) through the model interface of :mod:`cubli_sysid.models`: the edge model is
@@ -18,7 +18,10 @@ import scipy.stats
 
 from cubli_sysid.edge.plant import EDGE_MODEL, TAU_MAX
 from cubli_sysid.errors import CubliError
+from cubli_sysid.fit.crb import crb_from_frf
+from cubli_sysid.fit.problem import LOG_RANGE, _Problem, _vec  # noqa: F401 (re-exported)
 from cubli_sysid.fit.result import FitResult, _num
+from cubli_sysid.fit.sml import SMLProblem, resolve_cost, sml_weighting_frf
 from cubli_sysid.fit.validation import VERDICT_Z, cost_validation, nonlinear_ratio
 from cubli_sysid.fit.weighting import (
     Weighting,
@@ -38,8 +41,6 @@ DEFAULT_FREE: tuple[str, ...] = EDGE_MODEL.default_free
 UNCERTAINTY: tuple[str, ...] = ("auto", "lines", "realizations")
 
 
-#: Positive parameters stay within a factor exp(LOG_RANGE) = 1000 of their start.
-LOG_RANGE = math.log(1e3)
 
 
 # --------------------------------------------------------------------------- set-up
@@ -81,102 +82,6 @@ def resolve_free(
     return tuple(names)
 
 
-def _vec(a: np.ndarray) -> np.ndarray:
-    """(..., ny, nu, F) -> (..., ny nu, F) in column-major vec order."""
-    return np.swapaxes(a, -2, -3).reshape(*a.shape[:-3], a.shape[-3] * a.shape[-2],
-                                          a.shape[-1])
-
-
-# --------------------------------------------------------------------------- optimiser
-
-
-class _Problem:
-    """Whitened residuals and Jacobian in the optimiser's coordinates.
-
-    Positive parameters are searched as ``log(value / ref)``, linear ones (the delay) in
-    units of the model's ``linear_scale``.
-    """
-
-    def __init__(self, frf, rows, model_rows, weighting, start, free,
-                 model: PlantModel = EDGE_MODEL):
-        self.model_ = model
-        self.fs = float(frf.fs)
-        self.f = np.asarray(frf.f, dtype=float)
-        self.G_hat = frf.vec("G")[rows]  # (n_rows, F)
-        self.model_rows = list(model_rows)
-        self.Linv = np.linalg.inv(weighting.chol)  # (F, n_rows, n_rows)
-        self.start = start
-        self.free = tuple(free)
-        self.T = 1.0 / self.fs
-        self.is_tau = np.array([model.coordinate(n) == "linear" for n in self.free])
-        scale = [model.linear_scale(n, self.fs) if lin else 1.0
-                 for n, lin in zip(self.free, self.is_tau, strict=True)]
-        self.scale = np.array(scale)
-        ref = []
-        for n, lin, sc in zip(self.free, self.is_tau, scale, strict=True):
-            v = model.value(start, n)
-            ref.append(sc if lin else (v if v > 0 else model.value(model.nominal, n)))
-        self.ref = np.array(ref)
-        self.n_eval = 0
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of the optimiser's coordinates."""
-        lo = [self.model_.linear_bounds(n)[0] / s if lin else -LOG_RANGE
-              for n, lin, s in zip(self.free, self.is_tau, self.scale, strict=True)]
-        hi = [self.model_.linear_bounds(n)[1] / s if lin else LOG_RANGE
-              for n, lin, s in zip(self.free, self.is_tau, self.scale, strict=True)]
-        return np.array(lo, dtype=float), np.array(hi, dtype=float)
-
-    def params(self, x: np.ndarray):
-        vals = np.where(self.is_tau, x * self.scale,
-                        self.ref * np.exp(np.where(self.is_tau, 0, x)))
-        return self.model_.from_vector(self.start, self.free, vals)
-
-    def x_of(self, p) -> np.ndarray:
-        v = self.model_.to_vector(p, self.free)
-        with np.errstate(divide="ignore"):
-            return np.where(self.is_tau, v / self.scale,
-                            np.log(np.maximum(v, 1e-300) / self.ref))
-
-    def dparam_dx(self, p) -> np.ndarray:
-        v = self.model_.to_vector(p, self.free)
-        return np.where(self.is_tau, self.scale, v)
-
-    def whiten(self, e: np.ndarray) -> np.ndarray:
-        """``L_k^-1 e_k`` for e of shape (..., n_rows, F) -> (..., n_rows, F)."""
-        return np.einsum("fij,...jf->...if", self.Linv, e)
-
-    @staticmethod
-    def stack(w: np.ndarray) -> np.ndarray:
-        return np.concatenate([w.real.reshape(*w.shape[:-2], -1),
-                               w.imag.reshape(*w.shape[:-2], -1)], axis=-1)
-
-    def model(self, p) -> np.ndarray:
-        return _vec(self.model_.frf(p, self.f, self.fs))[self.model_rows]
-
-    def sensitivity(self, p, names: Sequence[str]) -> np.ndarray:
-        """``dG/d name`` of the fitted elements, shape (len(names), n_rows, F)."""
-        _, dG = self.model_.frf_sensitivity(p, self.f, self.fs, names)
-        return _vec(dG)[:, self.model_rows, :]
-
-    def residual(self, x: np.ndarray) -> np.ndarray:
-        self.n_eval += 1
-        try:
-            p = self.params(x)
-        except CubliError:  # left the physical domain (e.g. Theta <= Theta_w)
-            return np.full(2 * self.G_hat.size, 1e6)
-        return self.stack(self.whiten(self.G_hat - self.model(p)))
-
-    def jac_physical(self, p) -> np.ndarray:
-        """Jacobian of the stacked whitened residual w.r.t. the physical free parameters."""
-        Dw = -self.whiten(self.sensitivity(p, self.free))  # (n, n_rows, F)
-        return self.stack(Dw).T  # (2 n_rows F, n)
-
-    def jac(self, x: np.ndarray) -> np.ndarray:
-        p = self.params(x)
-        return self.jac_physical(p) * self.dparam_dx(p)[None, :]
-
-
 def _starts(problem: _Problem, n_starts: int, seed: int) -> list[np.ndarray]:
     """The given start and ``n_starts - 1`` deterministic spreads around it (a factor
     of up to 2 either way in every positive parameter, linear ones (tau) within 0 to 2
@@ -203,11 +108,15 @@ class _Optimum:
     ub: np.ndarray
 
 
-def _optimise(prob: _Problem, n_starts: int, seed: int, max_nfev: int) -> _Optimum:
-    """Minimise the whitened cost from every start (trust-region least squares)."""
+def _optimise(prob: _Problem, n_starts: int, seed: int, max_nfev: int,
+              starts: Sequence[tuple[str, np.ndarray]] | None = None) -> _Optimum:
+    """Minimise the whitened cost from every start (trust-region least squares): the
+    given ``(label, x)`` starts, else :func:`_starts`."""
     lb, ub = prob.bounds()
     runs, results = [], []
-    for i, x0 in enumerate(_starts(prob, n_starts, seed)):
+    if starts is None:
+        starts = [("", x) for x in _starts(prob, n_starts, seed)]
+    for i, (label, x0) in enumerate(starts):
         x0 = np.clip(x0, lb, ub)
         res = scipy.optimize.least_squares(
             prob.residual, x0, jac=prob.jac, bounds=(lb, ub), method="trf",
@@ -216,6 +125,8 @@ def _optimise(prob: _Problem, n_starts: int, seed: int, max_nfev: int) -> _Optim
         cost = float(2.0 * res.cost)
         runs.append({"start": i, "cost": cost, "status": int(res.status), "nfev": int(res.nfev),
                      "message": str(res.message)})
+        if label:
+            runs[-1]["from"] = label
         results.append((res, cost))
     ok = [rc for rc in results if rc[0].status > 0]
     # the lowest cost among the converged starts, else the lowest cost found
@@ -409,8 +320,9 @@ def fit_frf(
     frf_file: str | None = None,
     frf_sha256: str | None = None,
     model: PlantModel | str | None = None,
+    cost: str = "auto",
 ) -> FitResult:
-    """Fit a sampled-data model to an FRF by minimising ``V_ML`` (paper eq. 31).
+    """Fit a sampled-data model to an FRF by maximum likelihood (sample ML or eq. 31).
 
     Parameters
     ----------
@@ -457,6 +369,13 @@ def fit_frf(
     model : PlantModel or str, optional
         The model (or its name in :data:`cubli_sysid.models.MODELS`); default the model
         whose inputs and outputs the FRF has (:func:`cubli_sysid.models.model_for`).
+    cost : {"auto", "sml", "paper"}
+        ``"sml"``: the sample maximum-likelihood cost, equation errors of the mean spectra
+        weighted by their covariance at the model (:mod:`cubli_sysid.fit.sml`; needs the
+        FRF's spectra covariances). ``"paper"``: eq. (31), FRF residuals weighted by the
+        covariance of ``G_hat`` at ``G_hat``. ``"auto"`` (default): ``"sml"`` where the
+        FRF has the spectra covariances, else ``"paper"`` (noted in ``cost_note``).
+        ``weight`` chooses the noise or total covariance for either.
 
     Returns
     -------
@@ -494,16 +413,17 @@ def fit_frf(
     if not ident.identifiable:
         raise CubliError(f"cannot fit {', '.join(free_t)} from {', '.join(out_names)}: "
                          f"{ident.message}")
+    cost_key, cost_note = resolve_cost(frf, cost)
     weighting = make_weighting(frf, rows, "auto" if weight is None else weight)
-    prob = _Problem(frf, rows, model_rows, weighting, start, free_t, model)
-    opt = _optimise(prob, n_starts, seed, max_nfev)
-    p_hat = prob.params(opt.res.x)
-    u = _uncertainty(frf, prob, weighting, rows, p_hat, uncertainty, n_boot, seed)
+    prob, opt, p_hat, frf_w, weighting = _minimise(
+        frf, rows, model_rows, weighting, start, free_t, model, cost_key, n_starts, seed,
+        max_nfev)
+    u = _uncertainty(frf_w, prob, weighting, rows, p_hat, uncertainty, n_boot, seed)
     std = {name: float(math.sqrt(u.cov[i, i])) if u.cov[i, i] >= 0 else float("nan")
            for i, name in enumerate(free_t)}
-    validation = cost_validation(frf, rows, weighting, prob.Linv, opt.cost, float(u.expected),
-                                 u.cost_std, u.nl_ratio, u.nl_limit)
-    message, at_bound = _messages(opt, free_t, n_starts)
+    validation = cost_validation(frf_w, rows, weighting, prob.Linv, opt.cost,
+                                 float(u.expected), u.cost_std, u.nl_ratio, u.nl_limit)
+    message, at_bound = _messages(opt, free_t, len(opt.runs))
     warnings_ = _warnings(model, p_hat, std, free_t, out_names, at_bound, u, uncertainty,
                           weighting, validation, opt.converged)
     settings = {
@@ -522,8 +442,9 @@ def fit_frf(
         "n_lines": int(frf.f.size),
         "verdict_z": VERDICT_Z,
         "identifiability": ident.message,
+        "cost": cost,
     }
-    rv = frf.vec("var_total" if weighting.key == "total" else "var_noise")[rows]
+    rv = frf_w.vec("var_total" if weighting.key == "total" else "var_noise")[rows]
     return FitResult(
         params=p_hat, start=start, nominal=nominal, free=free_t, covariance=u.cov, std=std,
         cost=opt.cost, expected_cost=float(u.expected), cost_std=u.cost_std,
@@ -535,8 +456,58 @@ def fit_frf(
         uncertainty=_uncertainty_record(u, uncertainty, weighting, free_t,
                                         int(frf.realizations)),
         validation=validation, frf_file=frf_file, frf_sha256=frf_sha256,
-        at_bound=tuple(at_bound), model=model,
+        at_bound=tuple(at_bound), model=model, cost_key=cost_key, cost_note=cost_note,
+        crb=_crb(frf_w, prob, rows, p_hat),
     )
+
+
+def _minimise(frf: FRFData, rows: list[int], model_rows: list[int], weighting: Weighting,
+              start: Any, free: tuple[str, ...], model: PlantModel, cost_key: str,
+              n_starts: int, seed: int, max_nfev: int) -> tuple:
+    """Minimise the cost ``cost_key`` (``"paper"``: weights at G_hat, from ``n_starts``
+    starts; ``"sml"``: at the model, :class:`cubli_sysid.fit.sml.SMLProblem`, from the
+    paper cost's optimum over those starts and from the given start).
+
+    Returns ``(problem, optimum, p_hat, frf_w, weighting)``: for the SML cost ``frf_w`` is
+    the FRF with its covariances at the estimate (:func:`sml_weighting_frf`) and
+    ``weighting`` the weighting there, which the uncertainty and validation then use as
+    fixed weights; for the paper's cost they are ``frf`` and the given weighting.
+    """
+    if cost_key == "paper":
+        prob = _Problem(frf, rows, model_rows, weighting, start, free, model)
+        opt = _optimise(prob, n_starts, seed, max_nfev)
+        return prob, opt, prob.params(opt.res.x), frf, weighting
+    # far from the optimum the weights at the model can lead the SML cost into a poor
+    # local minimum (seen: C_w driven to its bound under friction from the nominal
+    # start); the paper's cost, whose weights do not move, gets close first
+    paper = _Problem(frf, rows, model_rows, weighting, start, free, model)
+    near = _optimise(paper, n_starts, seed, max_nfev)
+    prob = SMLProblem(frf, rows, model_rows, weighting, start, free, model,
+                      key=weighting.key)
+    opt = _optimise(prob, n_starts, seed, max_nfev, starts=[
+        ("paper optimum", near.res.x), ("start", prob.x_of(prob.start))])
+    p_hat = prob.params(opt.res.x)
+    frf_w = sml_weighting_frf(frf, rows, prob, p_hat)
+    w = make_weighting(frf_w, rows, weighting.key)
+    w = Weighting(w.key, w.description, w.dof, w.chol, w.S_white, w.line_var,
+                  weighting.note)
+    prob.Linv = np.linalg.inv(w.chol)
+    return prob, opt, p_hat, frf_w, w
+
+
+def _crb(frf: FRFData, prob: _Problem, rows: list[int], p_hat: Any) -> np.ndarray:
+    """The Cramer-Rao bound of the experiment at the estimate (:func:`crb_from_frf`), from
+    the total and noise covariances the fit weighted with."""
+    J = np.moveaxis(prob.sensitivity(p_hat, prob.free), 0, -1)  # (m, F, n)
+    S = frf.cov_total[:, rows][:, :, rows]
+    N = frf.cov_noise[:, rows][:, :, rows]
+    n = len(prob.free)
+    if frf.realizations < 2 or not (np.all(np.isfinite(S)) and np.all(np.isfinite(N))):
+        return np.full((n, n), np.nan)
+    try:
+        return crb_from_frf(np.swapaxes(J, 0, 1), S, N, int(frf.realizations) - 1)
+    except np.linalg.LinAlgError:
+        return np.full((n, n), np.nan)
 
 
 def params_from_fit(doc: Mapping):

@@ -19,6 +19,14 @@ SCHEMA = "cubli-sysid/fit"
 SCHEMA_VERSION = 1
 
 
+#: The costs, in words (the fit JSON's ``cost_function.description``).
+COST_DESCRIPTIONS = {
+    "sml": ("sample maximum likelihood: equation errors of the mean spectra weighted by "
+            "their covariance at the model (errors-in-variables)"),
+    "paper": "paper eq. (31): FRF residuals weighted by the covariance of G_hat at G_hat",
+}
+
+
 @dataclass(frozen=True)
 class FitResult:
     """Outcome of :func:`fit_frf`.
@@ -70,6 +78,14 @@ class FitResult:
         meaningful).
     model : PlantModel
         The model fitted (its ``name`` is recorded as ``model_name``).
+    cost_key : str
+        ``"sml"`` (sample maximum likelihood, :mod:`cubli_sysid.fit.sml`) or ``"paper"``
+        (eq. 31, weights at ``G_hat``).
+    cost_note : str
+        Why the cost is not the one requested (a fallback), else empty.
+    crb : ndarray, shape (n, n), optional
+        Cramer-Rao bound of the experiment for the free parameters
+        (:func:`cubli_sysid.fit.crb.crb_from_frf`) [SI units squared].
     """
 
     params: Any
@@ -101,6 +117,18 @@ class FitResult:
     frf_sha256: str | None = None
     at_bound: tuple[str, ...] = ()
     model: PlantModel = EDGE_MODEL
+    cost_key: str = "paper"
+    cost_note: str = ""
+    crb: np.ndarray | None = None
+
+    @property
+    def crb_std(self) -> dict[str, float]:
+        """Square root of the Cramer-Rao bound of each free parameter [its unit] (nan
+        when not computed)."""
+        if self.crb is None:
+            return {n: float("nan") for n in self.free}
+        return {n: float(math.sqrt(self.crb[i, i])) if self.crb[i, i] >= 0 else float("nan")
+                for i, n in enumerate(self.free)}
 
     @property
     def correlation(self) -> np.ndarray:
@@ -120,9 +148,11 @@ class FitResult:
         return (self.cost - self.expected_cost) / self.cost_std
 
     def table(self) -> list[dict[str, Any]]:
-        """Rows for printing: name, value, std, rel_std, unit, nominal, change, free."""
+        """Rows for printing: name, value, std, crb (square root of the Cramer-Rao bound),
+        rel_std, unit, nominal, change, free."""
         rows = []
         m = self.model
+        crb = self.crb_std
         for name in self.free + tuple(n for n in m.fit_parameters if n not in self.free):
             v = m.value(self.params, name)
             nom = m.value(self.nominal, name)
@@ -132,6 +162,7 @@ class FitResult:
                     "name": name,
                     "value": v,
                     "std": s,
+                    "crb": crb.get(name),
                     "rel_std": (s / abs(v)) if (s is not None and v != 0) else None,
                     "unit": m.param_info[name].unit,
                     "nominal": nom,
@@ -147,11 +178,13 @@ class FitResult:
 
         m = self.model
         params = {}
+        crb = self.crb_std
         for name, value in m.as_dict(self.params).items():
             s = self.std.get(name)
             params[name] = {
                 "value": value,
                 "std": _num(s) if name in self.free else None,
+                "crb": _num(crb[name]) if name in self.free else None,
                 "unit": m.param_info[name].unit,
                 "free": name in self.free,
                 "nominal": m.value(self.nominal, name),
@@ -167,6 +200,14 @@ class FitResult:
             "parameters": params,
             "correlation": {"names": list(self.free), "matrix": _nums(self.correlation)},
             "covariance": {"names": list(self.free), "matrix": _nums(self.covariance)},
+            "cost_function": {
+                "key": self.cost_key,
+                "description": COST_DESCRIPTIONS.get(self.cost_key, self.cost_key),
+                "note": self.cost_note,
+            },
+            "crb": {"names": list(self.free),
+                    "matrix": _nums(self.crb if self.crb is not None
+                                    else np.full((len(self.free),) * 2, np.nan))},
             "cost": _num(self.cost),
             "expected_cost": _num(self.expected_cost),
             "cost_std": _num(self.cost_std),
@@ -197,6 +238,65 @@ class FitResult:
             "frf_sha256": self.frf_sha256,
             "tool_version": __version__,
         }
+
+    # ---- notebook API: summary and figures (drawn by cubli_sysid.plots)
+
+    def summary(self):
+        """The parameter table with value, std, 95 % interval, nominal and change, and the
+        cost against its expectation (like statsmodels' ``summary()``).
+
+        Returns
+        -------
+        cubli_sysid.frf.summary.ResultSummary
+            Prints as a text table; shows as HTML in Jupyter.
+        """
+        from cubli_sysid.fit.summary import fit_summary_table
+
+        return fit_summary_table(self)
+
+    def _repr_html_(self) -> str:
+        return self.summary()._repr_html_()
+
+    def plot(self, kind: str = "frf", **kwargs):
+        """Figure of the fit (matplotlib, no pyplot state).
+
+        Parameters
+        ----------
+        kind : {"frf", "residuals", "correlation"}
+            ``frf``: measured and model FRF of every fitted element with the absolute
+            error and the standard deviations (``cubli_sysid.plots.frf_overview_figure``);
+            ``residuals``: the normalized residuals (``plots.residual_figure``);
+            ``correlation``: the correlation of the free parameters
+            (``plots.correlation_figure``).
+        **kwargs
+            Passed to the plot function.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from cubli_sysid import plots  # lazy: the maths layer does not import matplotlib
+
+        if kind == "frf":
+            kwargs.setdefault("title", "measured FRF and fitted model")
+            kwargs.setdefault("model_label", "fitted model")
+            kwargs.setdefault("std_label", f"std ({self.weighting.key} variance)")
+            m = self.model
+            ins = list(m.input_units.values())
+            kwargs.setdefault("units", [plots.g_unit(
+                m.output_units.get(o.split("/")[0], ""),
+                m.input_units.get(o.split("/")[1], "") if "/" in o else (ins[0] if ins else ""))
+                for o in self.outputs])
+            return plots.frf_overview_figure(self.f, self.G_hat, self.residual_var, None,
+                                             self.outputs, G_model=self.G_model, **kwargs)
+        if kind == "residuals":
+            return plots.residual_figure(self.f, self.normalized_residuals, self.outputs,
+                                         **kwargs)
+        if kind == "correlation":
+            return plots.correlation_figure(self.free, self.correlation, **kwargs)
+        from cubli_sysid.errors import CubliError
+
+        raise CubliError(f"plot kind {kind!r}: use frf, residuals or correlation")
 
 
 def _num(x: float | None) -> float | None:

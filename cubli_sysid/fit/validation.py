@@ -10,6 +10,7 @@ import numpy as np
 
 from cubli_sysid.fit.weighting import Weighting
 from cubli_sysid.frf.data import FRFData
+from cubli_sysid.frf.estimator import noise_dof
 
 #: Standardised cost excess ``(V - E{V}) / std`` above which the verdict is "model error"
 #: (with nonlinear distortions also the excess over their allowance: :func:`cost_validation`).
@@ -20,7 +21,8 @@ def nonlinear_ratio(frf: FRFData, rows: Sequence[int]) -> tuple[float, float]:
     """Mean of ``var_total / var_noise`` over the lines and vec(G) elements ``rows``, and the
     level above which it shows nonlinear distortions.
 
-    Without distortions each ratio is ``F(2(R-1), 2R(P-1))`` distributed (mean
+    Without distortions each ratio is ``F(2(R-1), 2 M_n)`` distributed, ``M_n`` the noise
+    degrees of freedom (:func:`cubli_sysid.frf.estimator.noise_dof`; mean
     ``d2/(d2-2)``); the limit is that mean plus 4 standard deviations of a mean over
     the lines (outputs at one line counted as one, being correlated).
 
@@ -29,8 +31,8 @@ def nonlinear_ratio(frf: FRFData, rows: Sequence[int]) -> tuple[float, float]:
     ratio, limit : float
         ``inf`` limit when there is no noise variance (P < 2).
     """
-    R, P = int(frf.realizations), int(frf.periods)
-    d1, d2 = 2.0 * (R - 1), 2.0 * R * (P - 1)
+    R = int(frf.realizations)
+    d1, d2 = 2.0 * (R - 1), 2.0 * noise_dof(frf)
     vn = frf.vec("var_noise")[list(rows)]
     if d2 <= 4 or not np.all(vn > 0):
         return float("nan"), float("inf")

@@ -10,6 +10,7 @@ import numpy as np
 
 from cubli_sysid.errors import CubliError
 from cubli_sysid.frf.data import FRFData
+from cubli_sysid.frf.estimator import noise_dof
 from cubli_sysid.models import PlantModel
 
 #: Weightings accepted by :func:`fit_frf`.
@@ -109,7 +110,7 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
     rows = list(rows)
     ny = len(rows)
     R, P = int(frf.realizations), int(frf.periods)
-    M_t, M_n = R - 1, R * (P - 1)
+    M_t, M_n = R - 1, noise_dof(frf)
     note = ""
     key = weight
     if weight == "auto":
@@ -157,7 +158,7 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
         )
     if M_n < ny + 2:
         raise CubliError(
-            f"--weight noise: a {ny} x {ny} noise covariance from R (P-1) = {M_n} degrees "
+            f"--weight noise: a {ny} x {ny} noise covariance from {M_n} degrees "
             f"of freedom is too poorly determined (need >= {ny + 2}); fit fewer outputs"
         )
     C = frf.cov_noise[:, rows][:, :, rows]
@@ -186,10 +187,13 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
         line_var = line_var * (1.0 + 1.0 / M_t)  # plus the scatter of the plug-in E{V}
     else:
         line_var = a
+    rec = frf.quality.get("transient_removal") if isinstance(frf.quality, dict) else None
+    lpm = isinstance(rec, dict) and rec.get("method") == "lpm"
+    src = "local polynomial:" if lpm else "R (P-1) ="
     desc = (
-        f"full {ny} x {ny} noise covariance (R (P-1) = {M_n} degrees of freedom)"
+        f"full {ny} x {ny} noise covariance ({src} {M_n} degrees of freedom)"
         if ny > 1
-        else f"noise variance (R (P-1) = {M_n} degrees of freedom)"
+        else f"noise variance ({src} {M_n} degrees of freedom)"
     )
     return Weighting("noise", desc, M_n, chol, Sw, line_var, note)
 

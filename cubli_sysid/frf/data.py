@@ -244,3 +244,57 @@ class FRFData:
             raise CubliError(
                 f"input {name!r} not in the FRF; it has {', '.join(self.inputs)}"
             ) from None
+
+    # ---- notebook API: summaries and figures (drawn by cubli_sysid.plots)
+
+    def summary(self):
+        """The FRF at a glance: experiment, and per element the median SNR, the median
+        total-over-noise variance ratio and the lines with a negative nonlinear variance.
+
+        Returns
+        -------
+        cubli_sysid.frf.summary.ResultSummary
+            Prints as a text table; shows as HTML in Jupyter.
+        """
+        from cubli_sysid.frf.summary import frf_summary_table
+
+        return frf_summary_table(self)
+
+    def _repr_html_(self) -> str:
+        return self.summary()._repr_html_()
+
+    def plot(self, output: str | None = None, input: str | None = None, **kwargs):
+        """Figure of the FRF (matplotlib, no pyplot state).
+
+        Parameters
+        ----------
+        output : str, optional
+            One output: paper Fig. 8 for it (magnitude with both standard deviations,
+            phase, variance ratio; ``cubli_sysid.plots.plot_frf``). Default: every
+            element, magnitude and phase (``cubli_sysid.plots.frf_overview_figure``).
+        input : str, optional
+            The input of that element (default: the only input).
+        **kwargs
+            Passed to the plot function (``G_model``, ``title``...).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from cubli_sysid import plots  # lazy: the maths layer does not import matplotlib
+        from cubli_sysid.experiment import SIGNAL_UNITS
+
+        def unit(o: str, i: str) -> str:  # u1, omega_h2...: the unit of u, omega_h
+            ou, iu = (SIGNAL_UNITS.get(n) or SIGNAL_UNITS.get(n.rstrip("0123456789"), "")
+                      for n in (o, i))
+            return plots.g_unit(ou, iu) if ou and iu else ""
+
+        if output is not None:
+            i = input if input is not None else self.input
+            kwargs.setdefault("unit", unit(output, i))
+            return plots.plot_frf(self, output, input=i, **kwargs)
+        labels = self.vec_labels
+        units = [unit(o, i) for i in self.inputs for o in self.outputs]
+        kwargs.setdefault("title", f"FRF {', '.join(self.inputs)} -> {', '.join(self.outputs)}")
+        return plots.frf_overview_figure(self.f, self.vec("G"), self.vec("var_total"),
+                                         self.vec("var_noise"), labels, units, **kwargs)

@@ -10,6 +10,12 @@ import numpy as np
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.frf.data import OUTPUTS_DEFAULT, DetectionData, FRFData
+from cubli_sysid.frf.lpm import LPM_DEGREE, LPMSpectra, lpm_setup, transient_summary
+
+#: Transient handling of :func:`estimate_frf`: ``"lpm"`` (robust local polynomial method
+#: on the whole record, transient periods included; :mod:`cubli_sysid.frf.lpm`) or
+#: ``"skip"`` (drop the transient periods, eqs. 26-30 on the rest).
+TRANSIENT: tuple[str, ...] = ("lpm", "skip")
 
 
 def detection_from_spectra(X: np.ndarray, fs: float, N: int, lines: np.ndarray,
@@ -91,6 +97,7 @@ def realization_spectra(
     index: int = 0,
     reference_spectrum: np.ndarray | None = None,
     detection_out: list | None = None,
+    transient_out: list | None = None,
 ) -> np.ndarray:
     """Reference-aligned period spectra of one realization.
 
@@ -114,6 +121,10 @@ def realization_spectra(
         If given and the design has detection lines, the (unaligned) period spectra at
         ``design.detection_lines``, shape (P, nz, D), are appended to it; they come from
         the same FFT as the excited lines.
+    transient_out : list, optional
+        If given and P >= 2, the local polynomial method of the kept periods
+        (:class:`cubli_sysid.frf.lpm.LPMSpectra`, aligned) is appended to it: a check for
+        a residual transient (:func:`with_transient_check`).
 
     Returns
     -------
@@ -136,21 +147,20 @@ def realization_spectra(
     # one signal at a time (peak memory: one signal and its spectrum, not the realization)
     X = np.empty((len(signals), P, F), dtype=complex)
     Xd = np.empty((P, len(signals), det.size), dtype=complex) if want_det else None
+    check = None
+    if transient_out is not None and P >= 2:
+        try:
+            check = lpm_setup(lines, N, P)
+        except CubliError:  # too few non-harmonic bins: no check
+            check = None
+    if check is not None:
+        Xc = np.empty((len(signals), F), dtype=complex)
+        Xn = np.empty((len(signals), F, check.idx.shape[1]), dtype=complex)
     for j, s in enumerate(signals):
-        x = np.asarray(realization[s], dtype=float)
-        if x.ndim != 1:
-            raise CubliError(f"realization {index}: signal {s!r} is not 1-D")
-        if x.size < need:
-            raise CubliError(
-                f"realization {index}: signal {s!r} has {x.size} samples = "
-                f"{x.size / N:.2f} periods; the design needs {Pt} transient + {P} periods "
-                f"= {need} samples (too few periods)")
-        # a finite sum proves every sample finite (NaN/inf propagate); else look closer
-        if not np.isfinite(x[:need].sum()) and not np.all(np.isfinite(x[:need])):
-            bad = int(np.flatnonzero(~np.isfinite(x[:need]))[0])
-            raise CubliError(f"realization {index}: signal {s!r} has a non-finite value at "
-                             f"sample {bad}")
+        x = _checked_signal(design, realization, s, index)
         Xj = period_spectra(x[:need], N, all_lines, skip=Pt, periods=P)
+        if check is not None:
+            Xc[j], Xn[j] = check.bins(x[Pt * N:need])
         X[j] = Xj[:, :F]
         if want_det:
             Xd[:, j] = Xj[:, F:]
@@ -167,7 +177,116 @@ def realization_spectra(
                          "excited line; cannot align phases")
     if want_det:
         detection_out.append(Xd)
-    return np.swapaxes(X, 0, 1) * np.exp(-1j * np.angle(Rk))
+    phase = np.exp(-1j * np.angle(Rk))
+    if check is not None:
+        res = check.solve(Xc, Xn)
+        transient_out.append(replace(res, Z=res.Z * phase, T=res.T * phase))
+    return np.swapaxes(X, 0, 1) * phase
+
+
+def _checked_signal(design: Design, realization: Mapping[str, np.ndarray], s: str,
+                    index: int) -> np.ndarray:
+    """Signal ``s`` of a realization as a float array, refused unless 1-D, long enough for
+    the design's transient and steady-state periods, and finite over them."""
+    N, P, Pt = design.samples_per_period, design.periods, design.transient_periods
+    need = (Pt + P) * N
+    x = np.asarray(realization[s], dtype=float)
+    if x.ndim != 1:
+        raise CubliError(f"realization {index}: signal {s!r} is not 1-D")
+    if x.size < need:
+        raise CubliError(
+            f"realization {index}: signal {s!r} has {x.size} samples = "
+            f"{x.size / N:.2f} periods; the design needs {Pt} transient + {P} periods "
+            f"= {need} samples (too few periods)")
+    # a finite sum proves every sample finite (NaN/inf propagate); else look closer
+    if not np.isfinite(x[:need].sum()) and not np.all(np.isfinite(x[:need])):
+        bad = int(np.flatnonzero(~np.isfinite(x[:need]))[0])
+        raise CubliError(f"realization {index}: signal {s!r} has a non-finite value at "
+                         f"sample {bad}")
+    return x
+
+
+def lpm_realization_spectra(
+    design: Design,
+    realization: Mapping[str, np.ndarray],
+    signals: Sequence[str],
+    reference: str | None = "r",
+    index: int = 0,
+    reference_spectrum: np.ndarray | None = None,
+    detection_out: list | None = None,
+    degree: int = LPM_DEGREE,
+    half_width: int | None = None,
+    period_out: list | None = None,
+) -> LPMSpectra:
+    """Reference-aligned, transient-corrected mean spectra of one realization (LPM).
+
+    The whole record of ``transient_periods + periods`` periods is analysed by the local
+    polynomial method (:mod:`cubli_sysid.frf.lpm`): the transient term is estimated from
+    the non-harmonic bins around each excited line and removed, and the noise covariance
+    of the corrected spectrum comes from the residuals of that fit.
+
+    Parameters
+    ----------
+    design, realization, signals, reference, index, reference_spectrum, detection_out
+        As :func:`realization_spectra` (the reference spectrum and the detection-line
+        spectra are those of the steady-state periods, transient periods dropped).
+    degree : int
+        Degree of the local polynomial.
+    half_width : int, optional
+        Non-harmonic bins each side of an excited line
+        (:func:`cubli_sysid.frf.lpm.default_half_width`).
+    period_out : list, optional
+        If given, the aligned period spectra of the steady-state periods (P, nz, F), as
+        :func:`realization_spectra` returns them, are appended to it (for the ingest's
+        checks; computed from the same samples).
+
+    Returns
+    -------
+    LPMSpectra
+        ``Z`` (nz, F) and ``T`` (nz, F) multiplied by ``exp(-j angle R^[r](k))``; ``C``
+        (F, nz, nz) is unchanged by that common phase.
+    """
+    N, P, Pt = design.samples_per_period, design.periods, design.transient_periods
+    missing = [s for s in signals if s not in realization]
+    if missing:
+        raise CubliError(f"realization {index}: signal {missing[0]!r} missing "
+                         f"(have {', '.join(realization)})")
+    setup = lpm_setup(design.lines, N, Pt + P, degree, half_width)
+    need = (Pt + P) * N
+    det = np.asarray(design.detection_lines, dtype=np.int64)
+    want_det = detection_out is not None and det.size > 0
+    use_ref = reference is not None and reference in realization
+    Rk = None if reference_spectrum is None else np.asarray(reference_spectrum, dtype=complex)
+    F, nz = design.lines.size, len(signals)
+    Xc = np.empty((nz, F), dtype=complex)
+    Xn = np.empty((nz, F, setup.idx.shape[1]), dtype=complex)
+    Xd = np.empty((P, nz, det.size), dtype=complex) if want_det else None
+    Xp = np.empty((nz, P, F), dtype=complex) if period_out is not None else None
+    for j, s in enumerate(signals):  # one signal at a time (peak memory)
+        x = _checked_signal(design, realization, s, index)[:need]
+        Xc[j], Xn[j] = setup.bins(x)
+        if want_det:
+            Xd[:, j] = period_spectra(x, N, det, skip=Pt, periods=P)
+        if Xp is not None:
+            Xp[j] = period_spectra(x, N, design.lines, skip=Pt, periods=P)
+        if use_ref and s == reference and Rk is None:
+            Rk = period_spectra(x, N, design.lines, skip=Pt, periods=P).mean(axis=0)
+        del x
+    if use_ref and Rk is None:
+        Rk = period_spectra(np.asarray(realization[reference], dtype=float)[:need], N,
+                            design.lines, skip=Pt, periods=P).mean(axis=0)
+    elif not use_ref and Rk is None:
+        Rk = np.fft.rfft(design.r()[index])[design.lines]
+    if np.any(np.abs(Rk) == 0):
+        raise CubliError(f"realization {index}: reference {reference!r} has no power at an "
+                         "excited line; cannot align phases")
+    if want_det:
+        detection_out.append(Xd)
+    res = setup.solve(Xc, Xn)
+    phase = np.exp(-1j * np.angle(Rk))
+    if Xp is not None:
+        period_out.append(np.swapaxes(Xp, 0, 1) * phase)
+    return replace(res, Z=res.Z * phase, T=res.T * phase)
 
 
 def _outer(a: np.ndarray) -> np.ndarray:
@@ -204,15 +323,53 @@ def frf_from_spectra(
     """
     Z = np.asarray(Z, dtype=complex)
     R, P, nz, F = Z.shape
-    ny = nz - 1
     if P < 2:
         raise CubliError(f"{P} period per realization: the noise variance (27) needs at "
                          "least 2 periods (too few periods)")
     Zr = Z.mean(axis=1)  # (R, nz, F)
-    ZR = Zr.mean(axis=0)  # (nz, F)
     dp = Z - Zr[:, None]
     C_r = np.einsum("rpaf,rpbf->rfab", dp, np.conj(dp)) / (P * (P - 1))  # (R, F, nz, nz)
     C_n = C_r.sum(axis=0) / R**2
+    return frf_from_means(Zr, C_n, fs, N, lines, outputs, periods=P, input=input,
+                          quality=quality)
+
+
+def frf_from_means(
+    Zr: np.ndarray,
+    C_n: np.ndarray,
+    fs: float,
+    N: int,
+    lines: np.ndarray,
+    outputs: Sequence[str],
+    periods: int,
+    input: str = "u",
+    quality: dict | None = None,
+) -> FRFData:
+    """Eqs. (26), (28)-(30) from the realizations' mean spectra and their noise covariance.
+
+    Parameters
+    ----------
+    Zr : ndarray, shape (R, 1 + ny, F), complex
+        Aligned mean spectrum of each realization (row 0 the input, rows 1.. the outputs):
+        the period means of :func:`frf_from_spectra`, or the transient-corrected spectra of
+        the local polynomial method (:func:`lpm_realization_spectra`).
+    C_n : ndarray, shape (F, 1 + ny, 1 + ny), complex
+        Noise covariance of the realization mean ``Z_R`` (eq. 28: ``sum_r C^[r] / R^2``).
+    fs, N, lines, outputs, input, quality
+        As :func:`frf_from_spectra`.
+    periods : int
+        Periods used per realization (recorded as ``FRFData.periods``).
+
+    Returns
+    -------
+    FRFData
+        ``spectra_cov_noise`` is ``C_n``, ``spectra_cov_total`` the realization scatter (29).
+    """
+    Zr = np.asarray(Zr, dtype=complex)
+    R, nz, F = Zr.shape
+    ny = nz - 1
+    P = int(periods)
+    ZR = Zr.mean(axis=0)  # (nz, F)
     if R >= 2:
         dr = Zr - ZR
         C_t = np.einsum("raf,rbf->fab", dr, np.conj(dr)) / (R * (R - 1))
@@ -251,6 +408,9 @@ def estimate_frf(
     reference: str | None = "r",
     quality: dict | None = None,
     indices: Sequence[int] | None = None,
+    transient: str = "lpm",
+    lpm_degree: int = LPM_DEGREE,
+    lpm_half_width: int | None = None,
 ) -> FRFData:
     """Nonparametric FRF ``input -> outputs`` with noise and total (co)variances.
 
@@ -275,12 +435,25 @@ def estimate_frf(
     indices : sequence of int, optional
         Design realization of each entry (for alignment without a logged reference);
         default ``0, 1, ...``.
+    transient : {"lpm", "skip"}
+        ``"lpm"`` (default): each realization's whole record, transient periods included,
+        through the robust local polynomial method (:func:`lpm_realization_spectra`): the
+        transient and the leakage of slow non-periodic components are estimated and
+        removed, and the noise covariance comes from the non-harmonic bins around each
+        line (``R (2 n - degree - 1)`` degrees of freedom). ``"skip"``: the transient
+        periods are dropped and eqs. (26)-(30) use the period scatter (``R (P - 1)``);
+        the LPM then only checks the kept periods for a residual transient.
+    lpm_degree, lpm_half_width : int
+        Degree of the local polynomial and non-harmonic bins each side
+        (:mod:`cubli_sysid.frf.lpm`).
 
     Returns
     -------
     FRFData
         G, var_total, var_noise, cov_total, cov_noise, U_R, Y_R and per-realization FRFs.
-        The quality dict gains ``per_line_snr_db`` summaries (see :func:`frf_summary`).
+        ``quality["transient_removal"]`` holds the method and the transient level per
+        signal (:func:`cubli_sysid.frf.lpm.transient_summary`), with a warning in
+        ``quality["warnings"]`` for a significant residual transient under ``"skip"``.
 
     Notes
     -----
@@ -292,23 +465,75 @@ def estimate_frf(
         raise CubliError("no outputs given")
     if input in outputs:
         raise CubliError(f"input {input!r} is also listed as an output")
+    if transient not in TRANSIENT:
+        raise CubliError(f"--transient: unknown method {transient!r}; choose "
+                         f"{', '.join(TRANSIENT)}")
     signals = (input, *outputs)
-    Z = []
+    Z: list = []
     Xd: list = []
+    check: list = []
     it = iter(indices) if indices is not None else None
     for k, rz in enumerate(realizations):  # one at a time: a sequence or a (lazy) iterable
         i = k if it is None else next(it, None)
         if i is None:
             raise CubliError(f"{k + 1} realizations but only {k} indices")
-        Z.append(realization_spectra(design, rz, signals, reference, i, detection_out=Xd))
+        if transient == "lpm":
+            Z.append(lpm_realization_spectra(design, rz, signals, reference, i,
+                                             detection_out=Xd, degree=lpm_degree,
+                                             half_width=lpm_half_width))
+        else:
+            Z.append(realization_spectra(design, rz, signals, reference, i, detection_out=Xd,
+                                         transient_out=check))
     if not Z:
         raise CubliError("no realizations to estimate from")
     if it is not None and next(it, None) is not None:
         raise CubliError(f"{len(Z)} realizations but more indices")
-    Z = np.stack(Z)
-    frf = frf_from_spectra(Z, design.fs, design.samples_per_period, design.lines, outputs,
-                           input=input, quality=quality)
+    if transient == "lpm":
+        frf = frf_from_lpm(Z, design, outputs, input=input, quality=quality)
+    else:
+        frf = frf_from_spectra(np.stack(Z), design.fs, design.samples_per_period,
+                               design.lines, outputs, input=input, quality=quality)
+        frf = with_transient_check(frf, design, check, signals)
     return _with_detection(frf, design, Xd, signals)
+
+
+def frf_from_lpm(spectra: Sequence[LPMSpectra], design: Design, outputs: Sequence[str],
+                 input: str = "u", quality: dict | None = None) -> FRFData:
+    """The FRF from the LPM spectra of every realization (:func:`lpm_realization_spectra`,
+    signals ``(input, *outputs)``): eqs. (26), (28)-(30) on the corrected spectra, with
+    the noise covariance ``C_n = sum_r C^[r] / R^2`` of the LPM. ``quality`` gains
+    ``transient_removal`` (:func:`cubli_sysid.frf.lpm.transient_summary`)."""
+    if not spectra:
+        raise CubliError("no realizations to estimate from")
+    R = len(spectra)
+    Zr = np.stack([s.Z for s in spectra])
+    C_n = sum(s.C for s in spectra) / R**2
+    q = dict(quality or {})
+    Ptot = design.transient_periods + design.periods
+    q["transient_removal"] = transient_summary(
+        spectra, (input, *outputs), method="lpm", periods=Ptot,
+        transient_periods=design.transient_periods)
+    return frf_from_means(Zr, C_n, design.fs, design.samples_per_period, design.lines,
+                          outputs, periods=Ptot, input=input, quality=q)
+
+
+def with_transient_check(frf: FRFData, design: Design, check: Sequence[LPMSpectra],
+                         signals: Sequence[str]) -> FRFData:
+    """A period-scatter FRF (``transient="skip"``) with the LPM's check of the kept periods
+    for a residual transient in ``quality["transient_removal"]``, and a warning in
+    ``quality["warnings"]`` per signal where it is significant."""
+    q = frf.quality
+    summary = transient_summary(check, signals, method="skip", periods=design.periods,
+                                transient_periods=design.transient_periods)
+    q["transient_removal"] = summary
+    for name, v in summary["signals"].items():
+        if v.get("significant"):
+            q["warnings"] = list(q.get("warnings", []))  # not the caller's list
+            q["warnings"].append(
+                f"residual transient in {name}: the kept periods hold a significant "
+                f"non-periodic component (local polynomial statistic {v['statistic']:.1f} "
+                f"> {summary['limit']:g}); use --transient lpm or more transient periods")
+    return frf
 
 
 def _with_detection(frf: FRFData, design: Design, Xd: list,
@@ -319,6 +544,16 @@ def _with_detection(frf: FRFData, design: Design, Xd: list,
     det = detection_from_spectra(np.stack(Xd), design.fs, design.samples_per_period,
                                  design.detection_lines, signals)
     return replace(frf, detection=det)
+
+
+def noise_dof(frf: FRFData) -> int:
+    """Complex degrees of freedom of the FRF's noise covariance: those the local
+    polynomial method recorded (``quality["transient_removal"]["noise_dof"]``), else the
+    period scatter's ``R (P - 1)`` (eqs. 27-28)."""
+    rec = frf.quality.get("transient_removal") if isinstance(frf.quality, dict) else None
+    if isinstance(rec, dict) and rec.get("noise_dof"):
+        return int(rec["noise_dof"])
+    return int(frf.realizations) * (int(frf.periods) - 1)
 
 
 def frf_summary(frf: FRFData) -> dict:

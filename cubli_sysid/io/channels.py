@@ -152,6 +152,11 @@ class Channel:
         Factor converting the logged value to SI.
     stamp : str
         Time source: ``"header.stamp"``, ``"log_time"`` or a field path holding seconds.
+    role : str
+        ``"input"``, ``"output"``, ``"reference"`` or ``""`` (not said). In single-input
+        estimation, other signals with role ``"input"`` are checked for excitation.
+    unit : str
+        SI unit of the scaled signal (``""``: the default of a known signal name).
     """
 
     signal: str
@@ -159,6 +164,8 @@ class Channel:
     field: str = ""
     scale: float = 1.0
     stamp: str = HEADER_STAMP
+    role: str = ""
+    unit: str = ""
 
     @property
     def path(self) -> tuple[str | int, ...]:
@@ -188,6 +195,7 @@ class ChannelMap:
     time_dataset: str | None = None
     origin: str = "channel map"
     extra: dict = field(default_factory=dict)
+    layout: tuple[str, ...] | None = None
 
     def subset(self, names: tuple[str, ...]) -> ChannelMap:
         """The channels of ``names`` (CubliError naming a missing one)."""
@@ -196,7 +204,8 @@ class ChannelMap:
             raise CubliError(
                 f"{self.origin}: no [signals.{missing[0]}] table (it maps "
                 f"{', '.join(self.signals) or 'nothing'})")
-        return ChannelMap({n: self.signals[n] for n in names}, self.time_dataset, self.origin)
+        return ChannelMap({n: self.signals[n] for n in names}, self.time_dataset, self.origin,
+                          layout=self.layout)
 
     def topics(self) -> list[str]:
         """Distinct topics, in signal order."""
@@ -205,10 +214,11 @@ class ChannelMap:
 
 def channel_map_from_mapping(doc: Mapping, origin: str = "channel map") -> ChannelMap:
     """Validate a parsed TOML document and build a :class:`ChannelMap`."""
-    unknown = set(doc) - {"time", "signals"}
+    unknown = set(doc) - {"time", "signals", "layout"}
     if unknown:
         raise CubliError(f"{origin}: unknown table(s) {', '.join(sorted(unknown))} "
-                         "(expected [time] and [signals.NAME])")
+                         "(expected [time], [layout] and [signals.NAME])")
+    layout = _layout(doc.get("layout"), origin)
     time = doc.get("time", {})
     if not isinstance(time, Mapping):
         raise CubliError(f"{origin}: [time] must be a table")
@@ -229,9 +239,14 @@ def channel_map_from_mapping(doc: Mapping, origin: str = "channel map") -> Chann
         where = f"{origin}: [signals.{name}]"
         if not isinstance(t, Mapping):
             raise CubliError(f"{where} must be a table")
-        bad = set(t) - {"topic", "field", "scale", "stamp"}
+        bad = set(t) - {"topic", "field", "scale", "stamp", "role", "unit"}
         if bad:
             raise CubliError(f"{where}: unknown key(s) {', '.join(sorted(bad))}")
+        role, unit = t.get("role", ""), t.get("unit", "")
+        if role not in ("", "input", "output", "reference"):
+            raise CubliError(f"{where}: 'role' must be input, output or reference")
+        if not isinstance(unit, str) or len(unit) > 32:
+            raise CubliError(f"{where}: 'unit' must be a short string (e.g. \"V\")")
         topic = t.get("topic")
         if not isinstance(topic, str) or not topic:
             raise CubliError(f"{where}: 'topic' (a non-empty string) is required")
@@ -251,8 +266,29 @@ def channel_map_from_mapping(doc: Mapping, origin: str = "channel map") -> Chann
                 parse_field_path(stamp)
         except CubliError as exc:
             raise CubliError(f"{where}: {exc}") from None
-        out[str(name)] = Channel(str(name), topic, fld, float(scale), stamp)
-    return ChannelMap(out, tds, origin)
+        out[str(name)] = Channel(str(name), topic, fld, float(scale), stamp, role, unit)
+    return ChannelMap(out, tds, origin, layout=layout)
+
+
+#: Axis names of an already-segmented array (``[layout] axes``).
+LAYOUT_AXES = ("sample", "channel", "realization", "period")
+
+
+def _layout(table: Any, origin: str) -> tuple[str, ...] | None:
+    """``[layout] axes = [...]``: the axes of already-segmented arrays, in their order."""
+    if table is None:
+        return None
+    if not isinstance(table, Mapping) or set(table) - {"axes"}:
+        raise CubliError(f"{origin}: [layout] takes one key, axes = [...] (names from "
+                         f"{', '.join(LAYOUT_AXES)})")
+    axes = table.get("axes")
+    if not isinstance(axes, list) or not all(isinstance(a, str) for a in axes) \
+            or len(set(axes)) != len(axes) or set(axes) - set(LAYOUT_AXES) \
+            or "sample" not in axes:
+        raise CubliError(f"{origin}: [layout] axes must list distinct names from "
+                         f"{', '.join(LAYOUT_AXES)}, with \"sample\" (e.g. [\"sample\", "
+                         "\"channel\", \"realization\", \"period\"])")
+    return tuple(axes)
 
 
 def read_channel_map(path: str | Path) -> ChannelMap:

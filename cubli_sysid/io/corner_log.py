@@ -13,6 +13,7 @@ from cubli_sysid.corner.tilt import (
     ImuLayout,
 )
 from cubli_sysid.errors import CubliError
+from cubli_sysid.io.design3d import read_design3d_group, write_design3d_group
 
 CORNER_SCHEMA = "cubli-sysid/corner-experiment"
 
@@ -31,31 +32,19 @@ def write_corner_hdf5(path: str | Path, result: CornerResult, force: bool = Fals
     CubliError
         If the output exists and ``force`` is False, or its directory is unusable.
     """
-    import h5py
-
     from cubli_sysid import __version__
     from cubli_sysid.io.files import atomic_output
+    from cubli_sysid.io.h5safe import memory_h5  # a full disk: an ordinary error
 
     with atomic_output(path, force=force) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as fh:
+        with memory_h5(tmp) as fh:
             fh.attrs["schema"] = CORNER_SCHEMA
             fh.attrs["schema_version"] = SCHEMA_VERSION
             fh.attrs["fs"] = result.fs
             fh.attrs["tool_version"] = __version__
             fh.attrs["metadata"] = json.dumps(result.metadata, sort_keys=True)
-            d = result.design
-            if d is not None:
-                g = fh.create_group("design3d")
-                for k in ("fs", "samples_per_period", "periods", "transient_periods",
-                          "realizations", "experiments"):
-                    g.attrs[k] = getattr(d, k)
-                if d.seed is not None:
-                    g.attrs["seed"] = d.seed
-                g.attrs["orthogonal"] = "dft: phases + 2 pi i e / 3 (wheel i, experiment e)"
-                g.create_dataset("lines", data=d.lines).attrs["unit"] = "DFT bin"
-                g.create_dataset("amplitudes", data=d.amplitudes).attrs["unit"] = "A"
-                g.create_dataset("phases", data=d.phases).attrs["unit"] = "rad"
-                g.create_dataset("r", data=d.r()).attrs["unit"] = "A"
+            if result.design is not None:
+                write_design3d_group(fh, result.design)
             gi = fh.create_group("imu")
             gi.create_dataset("positions", data=result.layout.positions).attrs["unit"] = "m"
             gi.create_dataset("rotations", data=result.layout.rotations)
@@ -99,15 +88,8 @@ def read_corner_hdf5(path: str | Path) -> CornerResult:
         design = None
         g = safe_child(fh, "design3d", h5py.Group, required=False)
         if g is not None:
-            R = _attr(g, "realizations", int)
-            lines = read_array(g, "lines", ndim=1, kind="i")
-            amps = read_array(g, "amplitudes", ndim=1, shape=(lines.size,))
-            ph = read_array(g, "phases", ndim=3, shape=(R, 3, lines.size))
             try:
-                design = CornerDesign(
-                    _attr(g, "fs", float), _attr(g, "samples_per_period", int),
-                    _attr(g, "periods", int), _attr(g, "transient_periods", int),
-                    lines, amps, ph, _attr(g, "seed", int, required=False))
+                design = CornerDesign.of(read_design3d_group(g))
             except CubliError as exc:
                 raise CubliError(f"{path}:/design3d: {exc}") from None
         gi = safe_child(fh, "imu", h5py.Group)

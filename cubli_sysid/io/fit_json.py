@@ -18,10 +18,15 @@ def write_fit_json(path: str | Path, result: FitResult, force: bool = False,
     """Write the fit JSON atomically (refuses an existing file without ``force``)."""
     from cubli_sysid.io.files import atomic_output
 
-    text = json.dumps(result.to_json_dict(), indent=1, allow_nan=False) + "\n"
+    text = fit_json_text(result)
     with atomic_output(path, force=force, inputs=inputs) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
+
+
+def fit_json_text(result: FitResult) -> str:
+    """The text of a fit JSON file (strict JSON: a NaN or infinity is a ValueError)."""
+    return json.dumps(result.to_json_dict(), indent=1, allow_nan=False) + "\n"
 
 
 def read_fit_json(path: str | Path) -> dict:

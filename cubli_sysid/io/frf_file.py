@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -14,8 +15,14 @@ from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.frf.data import DetectionData, FRFData
 from cubli_sysid.io.files import atomic_output
-from cubli_sysid.io.h5safe import _attr, open_h5, read_array, safe_child
-from cubli_sysid.io.hdf5 import FRF_SCHEMA, _json_default, write_design_group
+from cubli_sysid.io.h5safe import _attr, dataset_shape, memory_h5, open_h5, read_array, safe_child
+from cubli_sysid.io.hdf5 import (
+    FRF_SCHEMA,
+    MAX_DESIGN_SAMPLES,
+    _json_default,
+    json_object_attr,
+    write_design_group,
+)
 
 #: Schema version of the FRF files written (1: single input, still read).
 FRF_SCHEMA_VERSION = 2
@@ -30,7 +37,7 @@ def write_frf(path: str | Path, frf: FRFData, force: bool = False,
               design: Design | None = None, inputs: Sequence[str | Path] = ()) -> Path:
     """Write an FRF file: root schema attributes, group ``/frf`` (and ``/design`` if given)."""
     with atomic_output(path, force=force, inputs=inputs) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as fh:
+        with memory_h5(tmp) as fh:
             fh.attrs["schema"] = FRF_SCHEMA
             fh.attrs["schema_version"] = FRF_SCHEMA_VERSION
             fh.attrs["fs"] = frf.fs
@@ -86,14 +93,13 @@ def read_frf(path: str | Path) -> FRFData:
             inputs = (_attr(g, "input", str, required=False, default="u"),)
         else:
             inputs = _names(path, g, "inputs")
+        _check_frf_size(path, g, head, len(outputs), len(inputs))
         f = read_array(g, "f", ndim=1)
         arrays = (_read_v1 if version == 1 else _read_v2)(g, len(outputs), len(inputs), f.size)
         _check_finite(path, f, arrays)
-        try:
-            quality = json.loads(_attr(g, "quality", str, required=False, default="{}"))
-        except json.JSONDecodeError:
-            quality = {}
-        detection = _read_detection(path, g)
+        _check_lines(path, head, f, arrays)
+        quality = json_object_attr(g, "quality", path)
+        detection = _read_detection(path, g, head["samples_per_period"])
     try:
         return FRFData(**head, outputs=outputs, inputs=inputs, f=f, quality=quality,
                        detection=detection, **arrays)
@@ -101,14 +107,97 @@ def read_frf(path: str | Path) -> FRFData:
         raise CubliError(f"{path}:/frf: {exc}") from None
 
 
+#: Most bytes the arrays of one FRF file may take in memory: 512 MiB (e.g. 3 outputs at
+#: over a million lines). Chunked datasets of fill values are tiny on disk, so the sizes
+#: are checked against the file's attributes and this budget before anything is read.
+MAX_FRF_BYTES = 2**29
+
+
+_FRF_ARRAYS = ("f", "lines", "G", "Y_R", "var_total", "var_noise", "cov_total", "cov_noise",
+               "U_R", "G_realizations", "spectra_cov_noise", "spectra_cov_total")
+
+
+def _check_frf_size(path: str | Path, g: h5py.Group, head: dict, ny: int, nu: int) -> None:
+    """Refuse an ``/frf`` group whose attributes are implausible or whose datasets do not
+    fit them or the memory budget, before reading any of its data."""
+    N, R, P = head["samples_per_period"], head["realizations"], head["periods"]
+    where = f"{path}:/frf"
+    if not (math.isfinite(head["fs"]) and head["fs"] > 0):
+        raise CubliError(f"{where}: attribute 'fs' is {head['fs']}; it must be > 0 Hz")
+    for name, v in (("samples_per_period", N), ("realizations", R), ("periods", P)):
+        if v < 1:
+            raise CubliError(f"{where}: attribute {name!r} is {v}; it must be >= 1")
+    if R * P * N > MAX_DESIGN_SAMPLES:
+        raise CubliError(f"{where}: R P N = {R} x {P} x {N} samples is more than this tool "
+                         f"handles ({MAX_DESIGN_SAMPLES})")
+    shape = dataset_shape(g, "f")
+    if len(shape) != 1:
+        raise CubliError(f"{where}/f: expected 1-D data, got shape {shape}")
+    F = shape[0]
+    if not 1 <= F < N / 2:
+        raise CubliError(f"{where}/f: {F} lines, but an FRF of N = {N} samples per period "
+                         f"has 1 to {math.ceil(N / 2) - 1} (lines below N/2)")
+    Gr = dataset_shape(g, "G_realizations", required=False)
+    if Gr is not None and Gr[0] != R:
+        raise CubliError(f"{where}/G_realizations: {Gr[0]} realizations, but attribute "
+                         f"'realizations' is {R}")
+    total = sum(_memory_bytes(g, name) for name in _FRF_ARRAYS)
+    if total > MAX_FRF_BYTES:
+        raise CubliError(f"{where}: its arrays would take {total / 2**20:.0f} MiB in memory, "
+                         f"more than this tool reads ({MAX_FRF_BYTES // 2**20} MiB; "
+                         f"{ny} output(s), {nu} input(s), {F} lines)")
+
+
+def _memory_bytes(g: h5py.Group, name: str) -> int:
+    """Bytes of dataset ``name`` once read as float64 / complex128 (0 if absent)."""
+    ds = safe_child(g, name, h5py.Dataset, required=False)
+    if ds is None:
+        return 0
+    complex_ = ds.dtype.kind == "c" or ds.dtype.names is not None
+    return int(ds.size) * (16 if complex_ else 8)
+
+
+def _check_lines(path: str | Path, head: dict, f: np.ndarray, arrays: dict) -> None:
+    """Lines increasing between 1 and N/2, frequencies ``lines fs / N``, variances >= 0."""
+    lines, N, fs = arrays["lines"], head["samples_per_period"], head["fs"]
+    where = f"{path}:/frf"
+    if np.any(np.diff(lines) <= 0) or lines[0] < 1 or lines[-1] >= N / 2:
+        raise CubliError(f"{where}/lines: DFT bins must increase between 1 and N/2 = {N / 2:g}"
+                         f" (got {lines[0]} .. {lines[-1]})")
+    expect = lines * (fs / N)
+    bad = np.flatnonzero(np.abs(f - expect) > 1e-9 * np.abs(expect))
+    if bad.size:
+        k = int(bad[0])
+        raise CubliError(f"{where}/f: {f[k]:g} Hz at line {k} is not lines fs / N = "
+                         f"{expect[k]:g} Hz ({bad.size} line(s) differ)")
+    for name in ("var_total", "var_noise"):
+        neg = np.argwhere(arrays[name] < 0)
+        if neg.size:
+            k = int(neg[0][-1])
+            raise CubliError(f"{where}/{name}: negative variance at line {k} ({f[k]:g} Hz); "
+                             "re-estimate the FRF")
+
+
 def _names(path: str | Path, g: h5py.Group, attr: str) -> tuple[str, ...]:
     """A string-array attribute of ``/frf`` (outputs, inputs) as a tuple."""
     v = g.attrs.get(attr)
     if v is None:
         raise CubliError(f"{path}:/frf: missing attribute {attr!r}")
-    names = tuple(o.decode() if isinstance(o, bytes) else str(o) for o in np.atleast_1d(v))
+    names = _name_tuple(path, "/frf", attr, v)
     if not names:
         raise CubliError(f"{path}:/frf: attribute {attr!r} is empty")
+    return names
+
+
+def _name_tuple(path: str | Path, where: str, attr: str, v) -> tuple[str, ...]:
+    """A string (or string-array) attribute as a tuple of distinct, non-empty names."""
+    items = np.atleast_1d(v)
+    if items.ndim != 1 or not all(isinstance(o, (str, bytes)) for o in items):
+        raise CubliError(f"{path}:{where}: attribute {attr!r} must be a list of names")
+    names = tuple(o.decode("utf-8", "replace") if isinstance(o, bytes) else o for o in items)
+    if any(not n.strip() for n in names) or len(set(names)) != len(names):
+        raise CubliError(f"{path}:{where}: attribute {attr!r} has empty or repeated names "
+                         f"({', '.join(map(repr, names))[:80]})")
     return names
 
 
@@ -160,7 +249,7 @@ def _check_finite(path: str | Path, f: np.ndarray, arrays: dict) -> None:
                 "re-estimate the FRF")
 
 
-def _read_detection(path: str | Path, g: h5py.Group) -> DetectionData | None:
+def _read_detection(path: str | Path, g: h5py.Group, N: int) -> DetectionData | None:
     """The optional ``/frf/detection`` group (detection-line power and noise)."""
     dg = safe_child(g, "detection", h5py.Group, required=False)
     if dg is None:
@@ -168,8 +257,15 @@ def _read_detection(path: str | Path, g: h5py.Group) -> DetectionData | None:
     sig = dg.attrs.get("signals")
     if sig is None:
         raise CubliError(f"{path}:/frf/detection: missing attribute 'signals'")
-    signals = tuple(s.decode() if isinstance(s, bytes) else str(s) for s in np.atleast_1d(sig))
+    signals = _name_tuple(path, "/frf/detection", "signals", sig)
+    shape = dataset_shape(dg, "lines")
+    if len(shape) != 1 or shape[0] >= N / 2:
+        raise CubliError(f"{path}:/frf/detection/lines: shape {shape}; expected fewer than "
+                         f"N/2 = {N / 2:g} lines")
     lines = read_array(dg, "lines", ndim=1, kind="i")
+    if lines.size and (np.any(np.diff(lines) <= 0) or lines[0] < 1 or lines[-1] >= N / 2):
+        raise CubliError(f"{path}:/frf/detection/lines: DFT bins must increase between 1 "
+                         f"and N/2 = {N / 2:g}")
     D = lines.size
     f = read_array(dg, "f", ndim=1, shape=(D,))
     power = read_array(dg, "power", ndim=2, shape=(len(signals), D))

@@ -1,8 +1,11 @@
-"""Reading untrusted HDF5 files safely: bounded arrays, checked attributes."""
+"""HDF5 safely: reading untrusted files (bounded arrays, checked attributes) and writing
+files built in memory (so that a full disk is an ordinary error)."""
 
 from __future__ import annotations
 
 import contextlib
+import io
+import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -10,12 +13,33 @@ import h5py
 import numpy as np
 
 from cubli_sysid.errors import CubliError
-from cubli_sysid.io.files import check_input_file
+from cubli_sysid.io.files import check_input_file, write_bytes_durably
 
 #: Largest number of elements one dataset may have before the reader refuses it: 2**27
 #: (1 GiB of float64, over 30 days of one signal at 50 Hz). A compressed dataset of
 #: constant values is tiny on disk, so the size must be checked before reading.
 MAX_ELEMENTS = 2**27
+
+
+# --------------------------------------------------------------------------- writing
+
+
+@contextlib.contextmanager
+def memory_h5(path: str | os.PathLike[str], track_order: bool = True) -> Iterator[h5py.File]:
+    """An HDF5 file built in memory and written to ``path`` in one pass when the block
+    completes (nothing is written if it raises).
+
+    HDF5's own file driver fails badly on a full disk (errors raised while its objects are
+    freed, even a crash); here the library writes to memory, and the file's bytes reach the
+    disk through :func:`cubli_sysid.io.files.write_bytes_durably`, where ``ENOSPC`` or a
+    file-size limit is an ordinary :class:`OSError`. It costs memory of about the file's
+    size while the bytes are written. ``path`` is normally the temporary file of
+    :func:`cubli_sysid.io.files.atomic_output`.
+    """
+    buf = io.BytesIO()
+    with h5py.File(buf, "w", track_order=track_order) as fh:
+        yield fh
+    write_bytes_durably(path, buf.getbuffer())
 
 
 # --------------------------------------------------------------------------- safe reading
@@ -66,6 +90,14 @@ def safe_child(group: h5py.Group, name: str, kind: type | None = None, required:
     return obj
 
 
+def dataset_shape(group: h5py.Group, name: str, required: bool = True
+                  ) -> tuple[int, ...] | None:
+    """Shape of dataset ``group[name]`` (links refused as by :func:`safe_child`), read from
+    its header only: nothing of its data is read."""
+    ds = safe_child(group, name, h5py.Dataset, required=required)
+    return None if ds is None else tuple(int(n) for n in ds.shape)
+
+
 def read_array(
     group: h5py.Group,
     name: str,
@@ -73,6 +105,7 @@ def read_array(
     kind: str = "f",
     shape: Sequence[int | None] | None = None,
     required: bool = True,
+    max_elements: int = MAX_ELEMENTS,
 ) -> np.ndarray | None:
     """Read a dataset after checking links, storage, rank, dtype kind and size.
 
@@ -87,6 +120,8 @@ def read_array(
         ``"c"`` complex (real accepted), ``"i"`` integer.
     shape : sequence, optional
         Required shape, ``None`` entries free.
+    max_elements : int
+        Largest size accepted (checked before reading; default :data:`MAX_ELEMENTS`).
     """
     ds = safe_child(group, name, h5py.Dataset, required=required)
     if ds is None:
@@ -98,7 +133,7 @@ def read_array(
         for want, got in zip(shape, ds.shape, strict=False):
             if want is not None and want != got:
                 raise CubliError(f"{where}: expected shape {tuple(shape)}, got {ds.shape}")
-    if ds.size > MAX_ELEMENTS:
+    if ds.size > max_elements:
         raise CubliError(f"{where}: {ds.size} elements is more than this tool reads")
     dk = ds.dtype.kind
     ok = {"f": "fiu", "c": "cfiu", "i": "iu"}[kind]
@@ -126,14 +161,35 @@ def _attr(obj: h5py.HLObject, name: str, typ: type, required: bool = True, defau
         if typ is str:
             if isinstance(v, bytes):
                 return v.decode("utf-8", "replace")
+            if not isinstance(v, str):
+                raise ValueError
             return str(v)
         if typ is int:
-            if np.ndim(v) != 0 or float(v) != int(v):
-                raise ValueError
-            return int(v)
+            return _exact_int(v)
         if typ is float:
-            fv = float(v)
-            return fv
-    except (TypeError, ValueError):
-        raise CubliError(f"{_where(obj)}: attribute {name!r} is not a {typ.__name__}") from None
+            if np.ndim(v) != 0 or isinstance(v, (str, bytes, bool, np.bool_)):
+                raise ValueError
+            return float(v)
+    except (TypeError, ValueError, OverflowError):
+        noun = {int: "an integer", float: "a number", str: "a string"}.get(typ, typ.__name__)
+        raise CubliError(f"{_where(obj)}: attribute {name!r} is not {noun}") from None
     return v
+
+
+def _exact_int(v) -> int:
+    """An integer attribute as a Python int, exactly (no detour through float, so
+    2**53 + 1 stays itself); a float is accepted only when it is a whole number.
+
+    Raises
+    ------
+    ValueError
+        Not a scalar, not a number, or a float with a fraction (or not finite).
+    """
+    if np.ndim(v) != 0 or isinstance(v, (str, bytes, bool, np.bool_)):
+        raise ValueError
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    fv = float(v)
+    if not np.isfinite(fv) or fv != int(fv):
+        raise ValueError
+    return int(fv)

@@ -16,7 +16,15 @@ from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
 from cubli_sysid.io.files import atomic_output
-from cubli_sysid.io.h5safe import _attr, _where, open_h5, read_array, safe_child
+from cubli_sysid.io.h5safe import (
+    _attr,
+    _where,
+    dataset_shape,
+    memory_h5,
+    open_h5,
+    read_array,
+    safe_child,
+)
 
 EXPERIMENT_SCHEMA = "cubli-sysid/experiment"
 
@@ -32,6 +40,31 @@ SCHEMA_VERSION = 1
 
 # --------------------------------------------------------------------------- design
 
+#: Seeds are stored as 64-bit signed integers (exactly, never as floats): every seed is
+#: an integer with ``0 <= seed < SEED_LIMIT``.
+SEED_LIMIT = 2**63
+
+
+#: Most samples one signal of a design may have, all realizations with their transient
+#: periods: ``R N (P_t + P) <= 2**24`` (93 h at 50 Hz). The attributes of a design file
+#: size the simulation and the spectra, so they are bounded before anything is computed.
+MAX_DESIGN_SAMPLES = 2**24
+
+
+def check_seed(seed: object, what: str = "--seed") -> int:
+    """``seed`` as an int if ``0 <= seed < 2**63`` (storable exactly as int64).
+
+    Raises
+    ------
+    CubliError
+        ``--seed must be an integer from 0 to 9223372036854775807, got ...``.
+    """
+    ok = isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_))
+    if not ok or not 0 <= int(seed) < SEED_LIMIT:
+        raise CubliError(f"{what} must be an integer from 0 to {SEED_LIMIT - 1} (2**63 - 1), "
+                         f"got {seed!r}")
+    return int(seed)
+
 
 def write_design_group(parent: h5py.Group, design: Design) -> h5py.Group:
     """Write ``design`` as the ``/design`` group of an open file."""
@@ -42,7 +75,7 @@ def write_design_group(parent: h5py.Group, design: Design) -> h5py.Group:
     g.attrs["transient_periods"] = design.transient_periods
     g.attrs["realizations"] = design.realizations
     if design.seed is not None:
-        g.attrs["seed"] = design.seed
+        g.attrs["seed"] = np.int64(check_seed(design.seed, "the design's seed"))
     g.attrs["tool_version"] = __version__
     for k, v in design.extra.items():
         g.attrs[k] = v if not isinstance(v, (dict, list)) else json.dumps(v)
@@ -69,11 +102,14 @@ def read_design_group(g: h5py.Group) -> Design:
     P = _attr(g, "periods", int)
     Pt = _attr(g, "transient_periods", int, required=False, default=0)
     R = _attr(g, "realizations", int)
+    _check_design_size(g, N, P, Pt, R)
     lines = read_array(g, "lines", ndim=1, kind="i")
     amps = read_array(g, "amplitudes", ndim=1, shape=(lines.size,))
     phases = read_array(g, "phases", ndim=2, shape=(R, lines.size))
     det = read_array(g, "detection_lines", ndim=1, kind="i", required=False)
     seed = _attr(g, "seed", int, required=False)
+    if seed is not None and not 0 <= seed < SEED_LIMIT:
+        raise CubliError(f"{_where(g)}: attribute 'seed' is {seed}, outside 0 .. 2**63 - 1")
     extra = {k: (v.decode() if isinstance(v, bytes) else v)
              for k, v in g.attrs.items() if k not in _DESIGN_CORE_ATTRS}
     try:
@@ -85,10 +121,8 @@ def read_design_group(g: h5py.Group) -> Design:
         )
     except CubliError as exc:
         raise CubliError(f"{_where(g)}: {exc}") from None
-    r = read_array(g, "r", ndim=2, required=False)
+    r = read_array(g, "r", ndim=2, shape=(R, N), required=False)
     if r is not None:
-        if r.shape != (R, N):
-            raise CubliError(f"{_where(g)}/r: expected shape {(R, N)}, got {r.shape}")
         ref = design.r()
         if not np.allclose(r, ref, rtol=0, atol=1e-9 * max(1.0, np.abs(ref).max())):
             raise CubliError(
@@ -97,10 +131,29 @@ def read_design_group(g: h5py.Group) -> Design:
     return design
 
 
+def _check_design_size(g: h5py.Group, N: int, P: int, Pt: int, R: int) -> None:
+    """Refuse design attributes that would make the reader or a simulation allocate
+    without bound (checked before any array is read)."""
+    where = _where(g)
+    for name, v, lo in (("samples_per_period", N, 4), ("periods", P, 1),
+                        ("transient_periods", Pt, 0), ("realizations", R, 1)):
+        if v < lo:
+            raise CubliError(f"{where}: attribute {name!r} is {v}; it must be >= {lo}")
+    total = R * N * (Pt + P)
+    if total > MAX_DESIGN_SAMPLES:
+        raise CubliError(f"{where}: R N (P_t + P) = {R} x {N} x {Pt + P} = {total} samples "
+                         f"per signal is more than this tool handles ({MAX_DESIGN_SAMPLES})")
+    for name in ("lines", "detection_lines"):
+        shape = dataset_shape(g, name, required=name == "lines")
+        if shape is not None and len(shape) == 1 and shape[0] >= N / 2:
+            raise CubliError(f"{where}/{name}: {shape[0]} lines do not fit below N/2 = "
+                             f"{N / 2:g} (samples_per_period {N})")
+
+
 def write_design(path: str | Path, design: Design, force: bool = False) -> Path:
     """Write a design file (root attributes ``schema``, ``schema_version``, group ``/design``)."""
     with atomic_output(path, force=force) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as fh:
+        with memory_h5(tmp) as fh:
             fh.attrs["schema"] = DESIGN_SCHEMA
             fh.attrs["schema_version"] = SCHEMA_VERSION
             fh.attrs["fs"] = design.fs
@@ -121,7 +174,7 @@ def write_experiment(path: str | Path, exp: Experiment, force: bool = False,
                      inputs: Sequence[str | Path] = ()) -> Path:
     """Write an experiment HDF5 file (layout in ``docs/simulator.md``)."""
     with atomic_output(path, force=force, inputs=inputs) as tmp:
-        with h5py.File(tmp, "w", track_order=True) as fh:
+        with memory_h5(tmp) as fh:
             fh.attrs["schema"] = EXPERIMENT_SCHEMA
             fh.attrs["schema_version"] = SCHEMA_VERSION
             fh.attrs["fs"] = exp.fs
@@ -138,6 +191,67 @@ def write_experiment(path: str | Path, exp: Experiment, force: bool = False,
                     ds = g.create_dataset(name, data=np.asarray(data, dtype=np.float64))
                     ds.attrs["unit"] = exp.units.get(name, "")
     return Path(path)
+
+
+def json_object_attr(obj: h5py.HLObject, name: str, path: str | Path) -> dict:
+    """A string attribute holding a JSON object (``metadata``, ``quality``), parsed; ``{}``
+    when absent.
+
+    Raises
+    ------
+    CubliError
+        Not a string, not valid JSON, or JSON of another type than an object
+        (``metadata = "[1]"``): the readers use its entries by name.
+    """
+    text = _attr(obj, name, str, required=False, default=None)
+    if text is None:
+        return {}
+    where = f"{path}:{obj.name}" if obj.name != "/" else str(path)
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise CubliError(f"{where}: attribute {name!r} is not valid JSON "
+                         f"({getattr(exc, 'msg', 'nested too deeply')})") from None
+    if not isinstance(doc, dict):
+        raise CubliError(f"{where}: attribute {name!r} must hold a JSON object, not "
+                         f"{json_kind(doc)} {_short(text)}")
+    if json_depth(doc) > MAX_JSON_DEPTH:
+        raise CubliError(f"{where}: attribute {name!r} nests deeper than {MAX_JSON_DEPTH} "
+                         "levels")
+    return doc
+
+
+#: Deepest nesting of objects and arrays accepted in a JSON attribute or file.
+MAX_JSON_DEPTH = 32
+
+
+def json_depth(doc: object) -> int:
+    """Nesting depth of a parsed JSON value (0 for a scalar), computed without recursion."""
+    depth, level = 0, [(doc, 0)]
+    while level:
+        v, d = level.pop()
+        if isinstance(v, dict):
+            v = list(v.values())
+        if isinstance(v, list):
+            depth = max(depth, d + 1)
+            level.extend((x, d + 1) for x in v)
+    return depth
+
+
+def json_kind(v: object) -> str:
+    """The JSON type of a parsed value, for messages ("an array", "a string"...)."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, (int, float)):
+        return "a number"
+    return {str: "a string", list: "an array", dict: "an object"}.get(type(v), type(v).__name__)
+
+
+def _short(text: str, n: int = 40) -> str:
+    """``text`` cut to ``n`` characters for a message."""
+    return repr(text if len(text) <= n else text[:n] + "...")
 
 
 def _json_default(o):
@@ -196,10 +310,7 @@ def _experiment_header(
     design = read_design_group(dg)
     if abs(fs - design.fs) > 1e-9 * fs:
         raise CubliError(f"{path}: file fs {fs} Hz differs from the design's {design.fs} Hz")
-    try:
-        metadata = json.loads(_attr(fh, "metadata", str, required=False, default="{}"))
-    except json.JSONDecodeError:
-        metadata = {}
+    metadata = json_object_attr(fh, "metadata", path)
     rg = safe_child(fh, "realizations", h5py.Group)
     keys = sorted(rg.keys(), key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
     if not keys:
@@ -222,6 +333,7 @@ def read_experiment(
     with open_h5(path, "experiment") as fh:
         fs, _, design, metadata, rg, keys = _experiment_header(fh, path)
         wanted = list(signals) if signals is not None else None
+        _check_experiment_size(path, rg, keys, wanted)
         reals: list[dict[str, np.ndarray]] = []
         units: dict[str, str] = {}
         for k in keys:
@@ -249,6 +361,26 @@ def read_experiment(
                 )
             reals.append(sig)
     return Experiment(design, reals, fs, units, metadata)
+
+
+#: Most samples :func:`read_experiment` reads from one file, all realizations and signals
+#: together: 2**27 (1 GiB of float64, 7 days of five signals at 50 Hz).
+MAX_EXPERIMENT_ELEMENTS = 2**27
+
+
+def _check_experiment_size(path: str | Path, rg: h5py.Group, keys: Sequence[str],
+                           wanted: Sequence[str] | None) -> None:
+    """Refuse, before reading, an experiment whose signals together exceed
+    :data:`MAX_EXPERIMENT_ELEMENTS` (chunked fill values take almost no disk)."""
+    total = 0
+    for k in keys:
+        g = safe_child(rg, k, h5py.Group)
+        for name in wanted if wanted is not None else [s for s in SIGNAL_UNITS if s in g]:
+            shape = dataset_shape(g, name, required=False)
+            total += int(np.prod(shape)) if shape is not None else 0
+    if total > MAX_EXPERIMENT_ELEMENTS:
+        raise CubliError(f"{path}: its signals hold {total} samples in all, more than this "
+                         f"tool reads at once ({MAX_EXPERIMENT_ELEMENTS})")
 
 
 class LazyRealization(Mapping):

@@ -19,6 +19,7 @@ from cubli_sysid.io.channels import (
     parse_field_path,
     read_channel_map,
 )
+from cubli_sysid.io.files import refuse_special_file
 from cubli_sysid.io.grid import Segment, place_on_grid
 from cubli_sysid.io.hdf5 import CORNER_SCHEMA
 from cubli_sysid.io.mcap_common import RawSignal, is_mcap
@@ -30,6 +31,7 @@ from cubli_sysid.io.segmentation import (
     find_realizations,
     transient_check,
     transient_from_spectra,
+    transient_unchecked,
 )
 
 # --------------------------------------------------------------------------- file kinds
@@ -44,6 +46,7 @@ def log_kind(path: str | Path) -> str:
     p = Path(path)
     if not p.exists():
         raise CubliError(f"log not found: {p}")
+    refuse_special_file(p, "log")  # a FIFO or device would block or never end
     if is_mcap(p):
         return "mcap"
     if p.is_dir():
@@ -68,11 +71,15 @@ def log_kind(path: str | Path) -> str:
                              "--design; logs are experiment HDF5, MCAP or foreign HDF5)")
         if schema == CORNER_SCHEMA:
             raise CubliError(f"{p}: a corner (3-input) experiment (simulate --mode corner); "
-                             "estimate does not support corner experiments yet, only edge "
-                             "(1-input) logs")
+                             "not an edge (1-input) log; estimate it alone or with other "
+                             "corner logs (docs/corner.md)")
         return "hdf5"
+    from cubli_sysid.io.segmented_map import is_npy
+
+    if is_npy(p):
+        return "npy"
     raise CubliError(f"{p}: neither MCAP nor HDF5 (accepted: experiment .h5, .mcap, "
-                     "rosbag2 directory, HDF5/.mat v7.3 with a channel map)")
+                     "rosbag2 directory, HDF5/.mat v7.3 or .npy with a channel map)")
 
 
 # --------------------------------------------------------------------------- foreign HDF5
@@ -159,6 +166,69 @@ class _Pieces:
     segments: list[Segment] = field(default_factory=list)
     facts: list[dict] = field(default_factory=list)
     experiment_meta: list[dict] = field(default_factory=list)
+    readers: list[dict] = field(default_factory=list)
+    stamps: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+#: Normalised correlation needed when the realizations are found on the measured input
+#: (no reference logged): in closed loop the input also carries the controller's
+#: response to the noise.
+INPUT_MATCH_THRESHOLD = 0.5
+
+#: Power of another input at the excited lines, relative to the input's, above which
+#: single-input estimation is warned about [dB].
+OTHER_INPUT_DB = -20.0
+
+
+def _other_inputs(chmap: ChannelMap | None, input: str, reference: str | None,
+                  outputs: Sequence[str]) -> tuple[str, ...]:
+    """Signals the channel map names as inputs (``role = "input"``) besides ``input``."""
+    if chmap is None:
+        return ()
+    used = {input, reference, *outputs}
+    return tuple(n for n, c in chmap.signals.items()
+                 if getattr(c, "role", "") == "input" and n not in used)
+
+
+def _ingest_notes(matches: list[Match], reals: list[dict], dsg: Design, input: str,
+                  reference: str | None, others: tuple[str, ...]) -> list[str]:
+    """Warnings about how the experiment was read: no reference, other inputs excited."""
+    out = []
+    if reference is None and matches:
+        worst = min(m.match for m in matches)
+        out.append(
+            f"no reference logged: realizations located and phase-aligned on the measured "
+            f"input {input} (lowest correlation with the design {worst:.3f}); in closed "
+            "loop the input also carries the controller's response to the noise, so the "
+            "alignment phase is noisy, and the FRF can be biased, at lines of low input "
+            "SNR (in open loop this costs nothing)")
+    out += _other_inputs_excited(dsg, reals, input, others)
+    return out
+
+
+def _other_inputs_excited(dsg: Design, reals: list[dict], input: str,
+                          others: tuple[str, ...]) -> list[str]:
+    from cubli_sysid.frf.estimator import period_spectra
+
+    out = []
+    N, P, Pt = dsg.samples_per_period, dsg.periods, dsg.transient_periods
+
+    def power(x: np.ndarray) -> float:
+        X = period_spectra(np.asarray(x, dtype=float), N, dsg.lines, skip=Pt, periods=P)
+        return float(np.mean(np.abs(X) ** 2))
+
+    p_in = sum(power(rz[input]) for rz in reals)
+    for s in others:
+        p = sum(power(rz[s]) for rz in reals)
+        if p_in > 0 and p > 0 and 10 * np.log10(p / p_in) > OTHER_INPUT_DB:
+            out.append(
+                f"signal {s} (an input in the channel map) has power at the excited lines "
+                f"({10 * np.log10(p / p_in):.1f} dB relative to {input}): another input was "
+                f"excited; a single-input FRF from {input} counts its effect as noise and "
+                "distortion (variances far too large): estimate the other input's FRFs "
+                "too (MIMO)")
+    return out
 
 
 def _as_design(design: Design | str | Path | None) -> Design | None:
@@ -211,10 +281,13 @@ def load_experiment(
     channels: ChannelMap | str | Path | None = None,
     input: str = "u",
     outputs: Sequence[str] | None = None,
-    reference: str = "r",
+    reference: str | None = "r",
     max_dropped: int = 0,
     gap: float | None = None,
     warn: bool = True,
+    salvage: bool = False,
+    order: Sequence[int] | str | None = None,
+    starts: Sequence[float] | None = None,
 ) -> Experiment:
     """Read logs of any kind into an Experiment with one entry per design realization.
 
@@ -230,12 +303,19 @@ def load_experiment(
         map ``data/channel-maps/simulator.toml``).
     input, outputs, reference : str
         Signal names (generic mode); default ``u``, the three edge outputs and ``r``.
+        ``reference=None``: no reference was logged; the realizations are found on the
+        input (a warning states what this means in closed loop) and aligned on it.
     max_dropped : int
         Dropped/conflicting samples tolerated (and interpolated) per signal.
     gap : float, optional
         Logging pause [s] that splits a log into segments (default 25 sample periods).
     warn : bool
         Issue :class:`CubliWarning` for a residual transient or a reference gain error.
+    salvage : bool
+        Drop damaged MCAP chunks (reported) instead of refusing the file.
+    order, starts
+        How to assign the log's stretches to design realizations when the references
+        alike make it ambiguous (see :func:`cubli_sysid.io.segmentation.find_realizations`).
 
     Returns
     -------
@@ -253,14 +333,23 @@ def load_experiment(
     if not paths:
         raise CubliError("no log given")
     outputs = tuple(outputs) if outputs is not None else ("theta_h", "omega_h", "omega_w")
-    names = tuple(dict.fromkeys((reference, input, *outputs)))
     kinds = [log_kind(p) for p in paths]
     dsg = _resolve_design(design, paths, kinds)
     chmap = _as_chmap(channels)
-    pieces = _read_pieces(paths, kinds, dsg, chmap, names, max_dropped, gap)
-    matches = find_realizations(pieces.segments, dsg, reference)
+    others = _other_inputs(chmap, input, reference, outputs)
+    names = tuple(dict.fromkeys(((reference,) if reference else ()) + (input, *outputs)
+                                + others))
+    on = reference or input
+    if chmap is not None and chmap.layout is not None:  # already cut into records
+        pieces, matches, dsg = _segmented_pieces(paths, chmap, dsg, names, on, order)
+    else:
+        pieces = _read_pieces(paths, kinds, dsg, chmap, names, max_dropped, gap, salvage)
+        matches = find_realizations(pieces.segments, dsg, on,
+                                    MATCH_THRESHOLD if reference else INPUT_MATCH_THRESHOLD,
+                                    order=order, starts=starts)
     reals, transient, warn_list = _cut_realizations(pieces, matches, dsg, names, input,
                                                     outputs, reference)
+    warn_list += pieces.notes + _ingest_notes(matches, reals, dsg, input, reference, others)
     quality: dict = {
         "realizations": [m.as_dict() for m in matches],
         "transient": transient,
@@ -268,7 +357,10 @@ def load_experiment(
         "dropped": {}, "duplicates": {}, "jitter": {}, "segments": [], "trimmed": {},
         "max_dropped": int(max_dropped),
         "logs": [p.name for p in paths],
+        "readers": pieces.readers, "stamps": pieces.stamps, "reference": reference,
     }
+    if chmap is not None and chmap.layout is not None:
+        quality["layout"] = list(chmap.layout)
     for f in pieces.facts:
         for key in ("dropped", "duplicates", "jitter", "trimmed"):
             for s, v in f[key].items():
@@ -285,7 +377,9 @@ def load_experiment(
     if warn:
         for w in warn_list:
             warnings.warn(w, CubliWarning, stacklevel=2)
-    units = {s: SIGNAL_UNITS.get(s, "") for s in names}
+    units = {s: (chmap.signals[s].unit if chmap is not None and s in chmap.signals
+                 and chmap.signals[s].unit else SIGNAL_UNITS.get(s, "")) for s in names}
+    quality["units"] = units
     meta = {"quality": quality, "source_metadata": pieces.experiment_meta}
     return Experiment(dsg, reals, dsg.fs, units, meta)
 
@@ -305,8 +399,38 @@ def _resolve_design(design: Design | str | Path | None, paths: list[Path],
     return dsg
 
 
+def _segmented_pieces(paths: list[Path], chmap: ChannelMap, dsg: Design,
+                      names: tuple[str, ...], on: str, order: Sequence[int] | str | None,
+                      ) -> tuple[_Pieces, list[Match], Design]:
+    """Records of already-segmented arrays as segments, record ``i`` design realization
+    ``order[i]`` (default ``i``); the match says how well ``on`` fits the design. Returns
+    the design the records follow too (without transient periods if they hold none)."""
+    from cubli_sysid.io.segmented_map import read_segmented
+
+    reals, notes, dsg = read_segmented(paths, chmap.subset(names), dsg, names)
+    R = dsg.realizations
+    order = list(range(R)) if order is None or order == "file" else [int(i) for i in order]
+    if sorted(order) != list(range(R)):
+        raise CubliError(f"--realization-order: give each of the design's realizations "
+                         f"0..{R - 1} once")
+    pieces = _Pieces()
+    src = ", ".join(p.name for p in paths)
+    matches = []
+    for k, rz in enumerate(reals):
+        pieces.segments.append(Segment(rz, float("nan"), f"{src}: record {k}"))
+        i = order[k]
+        x, t = rz[on], dsg.r_full(i)
+        den = float(np.sqrt(np.dot(x, x) * np.dot(t, t)))
+        m = float(np.dot(x, t)) / den if den > 0 else 0.0
+        matches.append(Match(i, k, 0, m, float(np.dot(x, t) / np.dot(t, t)), None,
+                             f"{src}: record {k}"))
+    pieces.notes = [f"segmented data (layout {', '.join(chmap.layout)}): {n}" for n in notes]
+    return pieces, sorted(matches, key=lambda m: m.realization), dsg
+
+
 def _read_pieces(paths: list[Path], kinds: list[str], dsg: Design, chmap: ChannelMap | None,
-                 names: tuple[str, ...], max_dropped: int, gap: float | None) -> _Pieces:
+                 names: tuple[str, ...], max_dropped: int, gap: float | None,
+                 salvage: bool = False) -> _Pieces:
     """Read every log: experiment files as they are, the others placed on the grid."""
     from cubli_sysid.io.hdf5 import read_experiment
 
@@ -322,6 +446,9 @@ def _read_pieces(paths: list[Path], kinds: list[str], dsg: Design, chmap: Channe
                 pieces.segments.append(Segment(dict(rz), float("nan"),
                                                f"{p.name}:/realizations/{j}"))
             pieces.experiment_meta.append(exp.metadata)
+        elif k == "npy":
+            raise CubliError(f"{p}: a .npy array is read through a channel map with [layout] "
+                             "axes = [...] naming its axes (docs/channel-map.md)")
         elif k == "hdf5":
             if chmap is None:
                 raise CubliError(f"{p}: a foreign HDF5 file needs a channel map (--channels) "
@@ -334,7 +461,13 @@ def _read_pieces(paths: list[Path], kinds: list[str], dsg: Design, chmap: Channe
         from cubli_sysid.io.mcap_read import read_signals
 
         cm = (chmap or default_channel_map()).subset(names)
-        raw = read_signals(mcaps, cm)
+        reports: list = []
+        raw = read_signals(mcaps, cm, salvage=salvage, reports=reports)
+        pieces.readers += [r.as_dict() for r in reports]
+        for s, r in raw.items():
+            if r.auto_log_time:
+                pieces.stamps[s] = (f"topic {r.topic} has no header: placed by log time "
+                                    "(the receive time)")
         src = ", ".join(p.name for p in mcaps)
         segs, facts = place_on_grid(raw, dsg.fs, max_dropped, gap, source=src)
         # name each segment after the file(s) it came from
@@ -345,12 +478,13 @@ def _read_pieces(paths: list[Path], kinds: list[str], dsg: Design, chmap: Channe
 
 def _cut_realizations(
     pieces: _Pieces, matches: list[Match], dsg: Design, names: tuple[str, ...], input: str,
-    outputs: Sequence[str], reference: str,
+    outputs: Sequence[str], reference: str | None,
 ) -> tuple[list[dict[str, np.ndarray]], list[dict], list[str]]:
     """Each matched realization's samples, its transient check and the warnings so far."""
     L = dsg.samples_per_realization
     reals = []
-    warn_list: list[str] = []
+    note = transient_unchecked(dsg)
+    warn_list: list[str] = [note] if note else []
     transient: list[dict[str, float]] = []
     for m in matches:
         seg = pieces.segments[m.segment]
@@ -364,7 +498,7 @@ def _cut_realizations(
                 f"realization {m.realization}: residual transient in {worst} (first kept "
                 f"period differs from the others: statistic {tc[worst]:.1f}, ~1 expected); "
                 "more transient periods are advisable")
-        if abs(m.gain - 1) > GAIN_TOLERANCE:
+        if reference is not None and abs(m.gain - 1) > GAIN_TOLERANCE:
             warn_list.append(
                 f"realization {m.realization}: logged {reference} is {m.gain:.4f} times the "
                 "design's reference (check the channel scale)")
@@ -393,7 +527,8 @@ class ExperimentStream:
         self.warn = warn
         self.metadata = metadata
         self.transient: list[dict] = []
-        self.warn_list: list[str] = []
+        note = transient_unchecked(design)
+        self.warn_list: list[str] = [note] if note else []
 
     def realizations(self):  # noqa: ANN201 - generator of (index, mapping, R^[r](k))
         """``(design index, lazy mapping, period-mean reference spectrum)`` in design

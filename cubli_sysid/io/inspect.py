@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from cubli_sysid.errors import CubliError
+from cubli_sysid.io.files import refuse_special_file
 from cubli_sysid.io.mcap_common import is_mcap
 
 # --------------------------------------------------------------------------- inspect
@@ -20,6 +21,15 @@ def inspect_log(path: str | Path) -> dict:
     p = Path(path)
     if not p.exists():
         raise CubliError(f"log not found: {p}")
+    refuse_special_file(p, "log")  # a FIFO or device would block or never end
+    from cubli_sysid.io.segmented_map import is_npy
+
+    if is_npy(p):
+        try:
+            a = np.load(p, mmap_mode="r", allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise CubliError(f"{p}: not a readable .npy array ({exc})") from None
+        return {"kind": "npy", "path": p.name, "shape": list(a.shape), "dtype": str(a.dtype)}
     if is_mcap(p):
         kind = "mcap"
     else:
@@ -33,11 +43,13 @@ def inspect_log(path: str | Path) -> dict:
     if kind == "mcap":
         from cubli_sysid.io.mcap_read import inspect_mcap
 
-        infos = inspect_mcap(p)
+        reports: list = []
+        infos = inspect_mcap(p, reports=reports)
         t0 = min((i.first_s for i in infos), default=0.0)
         t1 = max((i.last_s for i in infos), default=0.0)
         return {"kind": "mcap", "path": p.name, "duration_s": t1 - t0,
-                "topics": [i.as_dict() for i in infos]}
+                "topics": [i.as_dict() for i in infos],
+                "files": [r.as_dict() for r in reports]}
     from cubli_sysid.io.h5safe import open_h5
 
     datasets: list[dict] = []
@@ -79,6 +91,10 @@ def _json_attr(v: object) -> object:
 def format_inspection(info: dict) -> str:
     """Plain-text form of :func:`inspect_log`."""
     lines = [f"{info['path']}: {info['kind']}"]
+    if info["kind"] == "npy":
+        lines[0] += (f" array {tuple(info['shape'])} {info['dtype']} (read it through a "
+                     "channel map with [layout] axes naming its axes)")
+        return lines[0]
     if info["kind"] == "mcap":
         lines[0] += f", {len(info['topics'])} topics, duration {info['duration_s']:.3f} s"
         for t in info["topics"]:
@@ -86,6 +102,13 @@ def format_inspection(info: dict) -> str:
                          f", {t['rate_hz']:.3f} Hz, {t['last_s'] - t['first_s']:.3f} s")
             for fp, typ in t["fields"]:
                 lines.append(f"    {fp}: {typ}")
+        for f in info.get("files", []):
+            how = ("counts from the summary (statistics, message indexes)"
+                   if f["source"] == "summary" else "counts from a scan of every record")
+            refused = f"; {len(f['chunks_refused'])} chunk(s) refused" \
+                if f["chunks_refused"] else ""
+            lines.append(f"{f['file']}: {how}; {f['chunks_read']} of {f['chunks']} chunk(s) "
+                         f"read{refused}")
     else:
         for k, v in info.get("attributes", {}).items():
             lines.append(f"  @{k} = {v}")

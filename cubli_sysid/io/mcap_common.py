@@ -7,8 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from cubli_sysid.errors import CubliError
-
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -16,25 +14,16 @@ def is_mcap(path: str | Path) -> bool:
     """True for a rosbag2 directory or a file starting with the MCAP magic bytes."""
     p = Path(path)
     if p.is_dir():
-        return (p / "metadata.yaml").is_file() or any(p.glob("*.mcap"))
+        return (p / "metadata.yaml").is_file() or any(p.glob("*.mcap")) \
+            or any(p.glob("*.mcap.zstd"))
     try:
         with open(p, "rb") as fh:
-            return fh.read(8) == MCAP_MAGIC
+            head = fh.read(8)
     except OSError:
         return False
-
-
-def mcap_files(path: str | Path) -> list[Path]:
-    """The ``.mcap`` files of a log path (a file, or a rosbag2 directory)."""
-    p = Path(path)
-    if not p.exists():
-        raise CubliError(f"log not found: {p}")
-    if p.is_dir():
-        files = sorted(p.glob("*.mcap"))
-        if not files:
-            raise CubliError(f"{p}: directory holds no .mcap files (is it a rosbag2 bag?)")
-        return files
-    return [p]
+    # a whole file compressed with zstd (rosbag2 file mode) counts if it is named so
+    return head == MCAP_MAGIC or (head[:4] == b"\x28\xb5\x2f\xfd"
+                                  and p.name.endswith(".mcap.zstd"))
 
 
 @dataclass
@@ -55,6 +44,9 @@ class RawSignal:
         For each sample, its file in ``files``.
     files : tuple of str
         Names of the files the samples came from.
+    auto_log_time : bool
+        The map asked for ``header.stamp`` but the message type has no header: the samples
+        are placed by their log time (``headerless`` is then True too).
     """
 
     signal: str
@@ -65,3 +57,4 @@ class RawSignal:
     headerless: bool
     file_index: np.ndarray | None = None
     files: tuple[str, ...] = ()
+    auto_log_time: bool = False

@@ -1,14 +1,16 @@
-"""MCAP reading through the stock decoders, with record-by-record salvage."""
+"""Reading MCAP logs: the signals of a channel map, and what a log holds.
+
+:func:`read_signals` refuses a channel map's missing topic from the files' summaries before
+any message is decoded, then reads through :func:`cubli_sysid.io.mcap_signals.read_mcap_signals`
+(every chunk checked; vectorised decoding where it vouches for the values, the stock
+decoders elsewhere). :func:`inspect_mcap` takes counts and times from the summary
+(statistics and message indexes) where the file has one, and scans the records where not.
+"""
 
 from __future__ import annotations
 
-import contextlib
-import io
-import json
-import os
-import struct
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from dataclasses import field as _field
 from pathlib import Path
@@ -17,284 +19,24 @@ from typing import Any
 import numpy as np
 
 from cubli_sysid.errors import CubliError, CubliWarning
-from cubli_sysid.io.channels import (
-    LOG_TIME,
-    ChannelMap,
-    get_field,
-    stamp_nanoseconds,
+from cubli_sysid.io.channels import ChannelMap
+from cubli_sysid.io.mcap_common import RawSignal
+from cubli_sysid.io.mcap_decode import StockDecoders, decompress_payloads, field_paths
+from cubli_sysid.io.mcap_records import OP_MESSAGE_INDEX, RecordError
+from cubli_sysid.io.mcap_scan import (
+    Block,
+    FileReport,
+    HeaderCut,
+    check_header,
+    example_chunks,
+    mapped,
+    scan_file,
+    summary_info,
 )
-from cubli_sysid.io.mcap_common import MCAP_MAGIC, RawSignal, mcap_files
+from cubli_sysid.io.mcap_signals import read_mcap_signals
+from cubli_sysid.io.rosbag2 import LogFile, log_files
 
-
-class _JsonDecoderFactory:
-    """mcap decoder factory for ``json`` message encoding."""
-
-    def decoder_for(self, message_encoding: str, schema: Any) -> Callable | None:
-        if message_encoding != "json":
-            return None
-        return lambda data: json.loads(data)
-
-
-def _decoder_factories() -> list:
-    from mcap_ros2.decoder import DecoderFactory
-
-    return [DecoderFactory(), _JsonDecoderFactory()]
-
-
-def _open(p: Path):  # noqa: ANN202
-    try:
-        return open(p, "rb")  # noqa: SIM115
-    except OSError as exc:
-        raise CubliError(f"{p}: cannot open ({exc.strerror})") from None
-
-
-# --------------------------------------------------------------------------- robust scan
-
-#: Largest decompressed chunk accepted [bytes]: a corrupt size field must not make the
-#: reader allocate absurd memory.
-MAX_CHUNK_BYTES = 1 << 30
-
-
-#: Largest compression ratio believed for one chunk (zstd of constant data reaches ~1000).
-MAX_CHUNK_RATIO = 20_000
-
-
-@dataclass
-class ScanReport:
-    """What a scan of one MCAP file met (filled in while :func:`scan_messages` runs).
-
-    Attributes
-    ----------
-    file : str
-        File name.
-    size : int
-        File size [bytes].
-    messages : int
-        Message records read (all topics).
-    complete : bool
-        The footer was reached: nothing was lost.
-    stopped_at : int or None
-        Byte offset where reading stopped early (truncated or corrupt file).
-    error : str
-        What stopped it.
-    bad_chunks, bad_chunk_bytes : int
-        Chunks skipped because they did not decompress or parse, and their size.
-    orphans : int
-        Messages on a channel id never defined (skipped).
-    bad_times : int
-        Messages whose log time does not fit int64 nanoseconds (skipped).
-    channels : dict
-        topic -> (schema name, message encoding, schema encoding).
-    """
-
-    file: str
-    size: int
-    messages: int = 0
-    complete: bool = False
-    stopped_at: int | None = None
-    error: str = ""
-    bad_chunks: int = 0
-    bad_chunk_bytes: int = 0
-    orphans: int = 0
-    bad_times: int = 0
-    channels: dict = _field(default_factory=dict)
-
-    def problems(self) -> str | None:
-        """One-line warning text if anything was lost, else None."""
-        parts = []
-        if not self.complete:
-            at = self.stopped_at if self.stopped_at is not None else self.size
-            parts.append(
-                f"truncated or corrupt at byte {at} of {self.size} "
-                f"({100.0 * at / max(self.size, 1):.1f} % read; {self.error})")
-        if self.bad_chunks:
-            parts.append(f"{self.bad_chunks} corrupt chunk(s) ({self.bad_chunk_bytes} bytes) "
-                         "skipped")
-        if self.orphans:
-            parts.append(f"{self.orphans} message(s) on undefined channels skipped")
-        if self.bad_times:
-            parts.append(f"{self.bad_times} message(s) with an impossible log time skipped")
-        if not parts:
-            return None
-        return (f"{self.file}: MCAP {'; '.join(parts)}; salvaged {self.messages} message(s), "
-                "the rest is lost")
-
-
-def _decompress(chunk: Any) -> bytes:
-    """Chunk payload, refusing implausible sizes before allocating anything."""
-    limit = int(chunk.uncompressed_size)
-    data = chunk.data
-    if chunk.compression == "":
-        return data
-    if limit > MAX_CHUNK_BYTES or limit > MAX_CHUNK_RATIO * len(data) + 65536:
-        raise ValueError(f"implausible uncompressed chunk size {limit}")
-    if chunk.compression == "zstd":
-        import zstandard
-
-        fcs = zstandard.frame_content_size(data)
-        if fcs > limit:
-            raise ValueError(f"zstd frame of {fcs} bytes in a chunk of {limit}")
-        out = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(limit, 1))
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=max(limit, 1))
-    else:
-        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
-    if len(out) != limit:
-        raise ValueError(f"chunk decompressed to {len(out)} bytes, header says {limit}")
-    return out
-
-
-def _records(stream: Any, skip_magic: bool, limit: int):  # noqa: ANN202
-    from mcap.stream_reader import StreamReader
-
-    return StreamReader(stream, skip_magic=skip_magic, emit_chunks=True,
-                        record_size_limit=max(limit, 1)).records
-
-
-def _chunk_records(chunk: Any) -> list:
-    """Records inside a chunk (raises on a corrupt chunk)."""
-    from mcap.exceptions import EndOfFile
-
-    data = _decompress(chunk)
-    out = []
-    it = _records(io.BytesIO(data), True, len(data))
-    while True:
-        try:
-            out.append(next(it))
-        except (StopIteration, EndOfFile):
-            return out
-
-
-def scan_messages(path: Path, report: ScanReport, topics: Sequence[str] | None = None):
-    """Yield ``(schema, channel, message)`` of every readable message of one MCAP file.
-
-    Reads record by record without the summary or index (so files without them, and
-    truncated ones, are read); a corrupt chunk is skipped, a corrupt or missing tail ends
-    the scan. ``report`` says what was lost. Only messages on ``topics`` (if given) are
-    yielded. Raises CubliError only if the file does not start like an MCAP file.
-    """
-    from mcap.records import Channel, Chunk, Footer, Message, Schema
-
-    schemas: dict[int, Any] = {}
-    channels: dict[int, Any] = {}
-    want = None if topics is None else set(topics)
-    with _open(path) as fh:
-        if fh.read(8) != MCAP_MAGIC:
-            raise CubliError(f"{path}: not an MCAP file (no MCAP magic bytes)")
-        it = _records(fh, True, report.size)
-        while True:
-            pos = fh.tell()
-            head = os.pread(fh.fileno(), 9, pos)
-            if len(head) == 9:
-                (length,) = struct.unpack_from("<Q", head, 1)
-                if length > report.size - pos - 9:  # cut off: do not decode half a record
-                    report.stopped_at = pos
-                    report.error = (f"record of {length} bytes runs past the end of the file")
-                    return
-            try:
-                rec = next(it)
-            except StopIteration:
-                report.complete = True
-                return
-            except Exception as exc:  # noqa: BLE001 - any parse failure of untrusted bytes
-                report.stopped_at = pos
-                report.error = (f"{type(exc).__name__}: {exc}" if str(exc)
-                                else type(exc).__name__)[:200]
-                return
-            if isinstance(rec, Footer):
-                report.complete = True
-                return
-            if isinstance(rec, Chunk):
-                try:
-                    inner = _chunk_records(rec)
-                except Exception:  # noqa: BLE001 - a corrupt chunk is skipped and counted
-                    report.bad_chunks += 1
-                    report.bad_chunk_bytes += len(rec.data)
-                    continue
-            else:
-                inner = [rec]
-            for r in inner:
-                if isinstance(r, Schema):
-                    schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    channels[r.id] = r
-                    sc = schemas.get(r.schema_id)
-                    report.channels.setdefault(
-                        r.topic, (sc.name if sc else "", r.message_encoding,
-                                  sc.encoding if sc else ""))
-                elif isinstance(r, Message):
-                    ch = channels.get(r.channel_id)
-                    if ch is None:
-                        report.orphans += 1
-                        continue
-                    if r.log_time >= 1 << 63:  # not a time: a corrupt record
-                        report.bad_times += 1
-                        continue
-                    report.messages += 1
-                    if want is None or ch.topic in want:
-                        yield schemas.get(ch.schema_id), ch, r
-
-
-class _Decoders:
-    """Message decoders of one file (ROS 2 CDR and JSON), errors as CubliError."""
-
-    def __init__(self, fname: str) -> None:
-        self.fname = fname
-        self.factories = _decoder_factories()
-        self.cache: dict[int, Callable] = {}
-
-    def decode(self, schema: Any, channel: Any, message: Any) -> Any:
-        dec = self.cache.get(channel.id)
-        sname = schema.name if schema is not None else "(no schema)"
-        if dec is None:
-            for fac in self.factories:
-                try:
-                    # the ROS 2 schema parser prints its complaints on stderr: keep them
-                    # for the one-line error instead
-                    with contextlib.redirect_stderr(io.StringIO()):
-                        dec = fac.decoder_for(channel.message_encoding, schema)
-                except Exception as exc:  # noqa: BLE001 - a broken schema in the file
-                    raise CubliError(
-                        f"{self.fname}: topic {channel.topic}: schema {sname!r} cannot be "
-                        f"parsed ({type(exc).__name__}: {exc})") from None
-                if dec is not None:
-                    break
-            if dec is None:
-                senc = schema.encoding if schema is not None else "none"
-                raise CubliError(
-                    f"{self.fname}: topic {channel.topic}: no decoder for message encoding "
-                    f"{channel.message_encoding!r} with schema encoding {senc!r} "
-                    "(supported: cdr/ros2msg and json)")
-            self.cache[channel.id] = dec
-        try:
-            return dec(message.data)
-        except Exception as exc:  # noqa: BLE001 - undecodable bytes of an untrusted file
-            raise CubliError(
-                f"{self.fname}: topic {channel.topic}: a message (log time "
-                f"{message.log_time} ns) does not decode as {sname} "
-                f"({type(exc).__name__}); wrong message type or corrupt file?") from None
-
-
-def _warn_scan(report: ScanReport) -> None:
-    text = report.problems()
-    if text is not None:
-        warnings.warn(text, CubliWarning, stacklevel=3)
-
-
-def _refuse_unreadable(path: Path, report: ScanReport) -> None:
-    if report.messages == 0 and not report.complete:
-        raise CubliError(f"{path}: not a readable MCAP file (no message could be read; "
-                         f"{report.error or 'corrupt'} at byte {report.stopped_at})")
-
-
-def _scan_report(path: Path) -> ScanReport:
-    try:
-        size = path.stat().st_size
-    except OSError as exc:
-        raise CubliError(f"{path}: cannot open ({exc.strerror})") from None
-    return ScanReport(path.name, size)
+__all__ = ["TopicInfo", "field_paths", "inspect_mcap", "read_signals", "summary_topics"]
 
 
 def summary_topics(files: Sequence[Path]) -> set[str] | None:
@@ -318,140 +60,33 @@ def summary_topics(files: Sequence[Path]) -> set[str] | None:
     return topics
 
 
-def _refuse_missing_topics(by_topic: dict[str, list], topics: set[str]) -> None:
-    missing = [t for t in by_topic if t not in topics]
-    if missing:
-        sig = by_topic[missing[0]][0].signal
-        raise CubliError(
-            f"topic {missing[0]} (signal {sig}) is in none of the logs; topics are "
-            f"{', '.join(sorted(topics)) or 'none'}")
-
-
-def read_signals(paths: Sequence[str | Path], chmap: ChannelMap) -> dict[str, RawSignal]:
+def read_signals(paths: Sequence[str | Path], chmap: ChannelMap, salvage: bool = False,
+                 reports: list | None = None) -> dict[str, RawSignal]:
     """Extract every signal of ``chmap`` from MCAP logs (several files are concatenated).
+
+    ``salvage`` drops damaged chunks (reported) instead of refusing the file; ``reports``
+    (a list) receives one :class:`cubli_sysid.io.mcap_scan.FileReport` per file.
 
     Raises
     ------
     CubliError
         A topic missing from every file, a field path that does not exist in the message,
-        a non-numeric field, or an undecodable message; the message names topic and field.
+        a non-numeric field, an undecodable message, or damage that would cost values; the
+        message names file, topic, field or chunk.
     """
-    from cubli_sysid.io.mcap_fast import (
-        read_signals_fast,  # vectorised ROS 2 path; None = not vouched for
-    )
-
-    files = [f for p in paths for f in mcap_files(p)]
-    by_topic: dict[str, list] = {}
-    for ch in chmap.signals.values():
-        by_topic.setdefault(ch.topic, []).append(ch)
-    listed = summary_topics(files)
+    files = [f for p in paths for f in log_files(p)]
+    plain = [f.path for f in files if not f.file_compression and f.path.is_file()]
+    listed = summary_topics(plain) if len(plain) == len(files) else None
     if listed is not None:  # refuse a missing topic before decoding anything
-        _refuse_missing_topics(by_topic, listed)
-    fast = read_signals_fast(paths, chmap)
-    if fast is not None:
-        return fast
-    acc: dict[str, tuple[list[int], list[float]]] = {s: ([], []) for s in chmap.signals}
-    counts: dict[str, list[int]] = {s: [] for s in chmap.signals}
-    all_topics: dict[str, tuple[str, str, str]] = {}
-    for f in files:
-        for s in acc:
-            counts[s].append(len(acc[s][1]))
-        plans = {t: [(c, c.path, c.stamp_path) for c in cs] for t, cs in by_topic.items()}
-        report = _scan_report(f)
-        decoders = _Decoders(f.name)
-        for sc, chan, msg in scan_messages(f, report, topics=list(by_topic)):
-            dec = decoders.decode(sc, chan, msg)
-            for c, path, spath in plans[chan.topic]:
-                ts, vs = acc[c.signal]
-                where = f"{f.name}: topic {chan.topic}: field {c.field!r} (signal {c.signal})"
-                try:
-                    v = get_field(dec, path)
-                except KeyError as exc:
-                    raise CubliError(
-                        f"{where} not found in {sc.name if sc else 'the message'}: no "
-                        f"{exc.args[0]!r}; fields are "
-                        f"{', '.join(p for p, _ in field_paths(dec)[:20])}") from None
-                if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
-                    raise CubliError(f"{where} is {type(v).__name__}, not a number")
-                vs.append(float(v))
-                if spath is None:
-                    ts.append(int(msg.log_time))
-                    continue
-                try:
-                    st = get_field(dec, spath)
-                except KeyError:
-                    raise CubliError(
-                        f"{f.name}: topic {chan.topic}: no stamp field {c.stamp!r} (signal "
-                        f"{c.signal}); for a topic without header set stamp = "
-                        f"\"{LOG_TIME}\" in its [signals.{c.signal}] table") from None
-                try:
-                    t_ns = stamp_nanoseconds(st)
-                    if not -(1 << 63) <= t_ns < 1 << 63:
-                        raise OverflowError
-                    ts.append(t_ns)
-                except (CubliError, TypeError, ValueError, OverflowError):
-                    raise CubliError(
-                        f"{f.name}: topic {chan.topic}: stamp field {c.stamp!r} (signal "
-                        f"{c.signal}) is not a time stamp: {str(st)[:60]}") from None
-        _refuse_unreadable(f, report)
-        _warn_scan(report)
-        all_topics.update(report.channels)
-    _refuse_missing_topics(by_topic, set(all_topics))
-    out = {}
-    names = tuple(f.name for f in files)
-    for s, (ts, vs) in acc.items():
-        c = chmap.signals[s]
-        bounds = np.array(counts[s][1:] + [len(vs)])
-        fidx = np.searchsorted(bounds, np.arange(len(vs)), side="right")
-        out[s] = RawSignal(s, c.topic, c.field, np.asarray(ts, dtype=np.int64),
-                           np.asarray(vs, dtype=float) * c.scale, c.stamp == LOG_TIME,
-                           fidx, names)
-    return out
-
-
-def field_paths(msg: Any, prefix: str = "", max_items: int = 3) -> list[tuple[str, str]]:
-    """Field paths of a decoded message with the type of each leaf.
-
-    Arrays list their first ``max_items`` elements as ``name[i]``; the rest are one entry
-    ``name[max_items..n-1]`` saying how many more there are, of how many in all.
-    """
-    out: list[tuple[str, str]] = []
-
-    def join(p: str, k: str) -> str:
-        return f"{p}.{k}" if p else k
-
-    def walk(v: Any, p: str) -> None:
-        if isinstance(v, dict):
-            for k, x in v.items():
-                walk(x, join(p, str(k)))
-        elif isinstance(v, (list, tuple)) or (isinstance(v, np.ndarray) and v.ndim == 1):
-            if len(v) == 0:
-                out.append((f"{p}[]", "empty array"))
-            for i, x in enumerate(v[:max_items]):
-                walk(x, f"{p}[{i}]")
-            if len(v) > max_items:
-                rest = len(v) - max_items
-                out.append((f"{p}[{max_items}..{len(v) - 1}]",
-                            f"{rest} more element{'s' if rest > 1 else ''} "
-                            f"(of {len(v)}: [0..{len(v) - 1}])"))
-        elif isinstance(v, (bytes, bytearray)):
-            out.append((p, f"bytes[{len(v)}]"))
-        elif hasattr(v, "__slots__") and not isinstance(v, (int, float, str)):
-            for k in v.__slots__:
-                walk(getattr(v, k, None), join(p, k))
-        elif isinstance(v, bool):
-            out.append((p, "bool"))
-        elif isinstance(v, (int, np.integer)):
-            out.append((p, "int"))
-        elif isinstance(v, (float, np.floating)):
-            out.append((p, "float"))
-        elif isinstance(v, str):
-            out.append((p, "string"))
-        else:
-            out.append((p, type(v).__name__))
-
-    walk(msg, prefix)
-    return out
+        missing = [c for c in chmap.signals.values() if c.topic not in listed]
+        if missing:
+            raise CubliError(
+                f"topic {missing[0].topic} (signal {missing[0].signal}) is in none of the "
+                f"logs; topics are {', '.join(sorted(listed)) or 'none'}")
+    got = read_mcap_signals(paths, chmap, salvage=salvage)
+    if reports is not None:
+        reports.extend(got.reports)
+    return got.signals
 
 
 @dataclass(frozen=True)
@@ -474,29 +109,114 @@ class TopicInfo:
                 "rate_hz": self.rate_hz, "fields": [list(f) for f in self.fields]}
 
 
-def inspect_mcap(path: str | Path) -> list[TopicInfo]:
-    """Topics, message types, counts, rates, time span and field paths of an MCAP log."""
-    files = mcap_files(path)
+
+
+@dataclass
+class _TopicScan:
+    """Per channel: log times, message count, and the first message (for field paths)."""
+
+    times: list = _field(default_factory=list)
+    count: int = 0
+    example: Any = None
+
+
+def scan_messages(f: LogFile, buf: np.ndarray, report: FileReport, salvage: bool
+                  ) -> tuple[dict[int, _TopicScan], dict, dict]:
+    """Every channel's log times and first message, by scanning the records."""
+    out: dict[int, _TopicScan] = {}
+    state: dict = {"schemas": {}, "channels": {}}
+
+    def consume(block: Block) -> None:
+        fl = block.fields
+        state["schemas"], state["channels"] = block.schemas, block.channels
+        for cid in np.flatnonzero(np.bincount(fl["channel"])).tolist():
+            m = fl["channel"] == cid
+            ts = out.setdefault(cid, _TopicScan())
+            ts.times.append(fl["log_time"][m].astype(np.int64))
+            ts.count += int(np.count_nonzero(m))
+            if ts.example is None:
+                k = int(np.flatnonzero(m)[0])
+                ts.example = (bytes(block.buf[fl["start"][k]:fl["end"][k]]),
+                              int(fl["log_time"][k]))
+
+    scan_file(f.name, buf, lambda ch: True, salvage, report, consume)
+    return out, state["schemas"], state["channels"]
+
+
+def _from_summary(f: LogFile, buf: np.ndarray, report: FileReport
+                  ) -> tuple[dict[int, _TopicScan], dict, dict] | None:
+    """Counts and log times from the statistics and message indexes, the first message of
+    each channel from its (checked) chunk; None if the summary cannot give them."""
+    from cubli_sysid.io.mcap_records import gather
+
+    info = summary_info(buf)
+    if info is None or not info["channels"]:
+        return None
+    mv = memoryview(buf)
+    out: dict[int, _TopicScan] = {cid: _TopicScan() for cid in info["channels"]}
+    first: dict[int, tuple[int, int, int]] = {}
+    for off, mis in sorted(info["chunks"].items()):
+        for cid, mi in mis.items():
+            if cid not in out or mi + 15 > buf.size or buf[mi] != OP_MESSAGE_INDEX:
+                return None
+            nbytes = int(gather(buf, np.array([mi + 11]), "<u4")[0])
+            if nbytes % 16 or mi + 15 + nbytes > buf.size:
+                return None
+            pairs = np.frombuffer(mv, "<u8", nbytes // 8, mi + 15).reshape(-1, 2)
+            out[cid].times.append(pairs[:, 0].astype(np.int64))
+            out[cid].count += pairs.shape[0]
+            if cid not in first and pairs.shape[0]:
+                k = int(np.argmin(pairs[:, 0]))
+                first[cid] = (off, int(pairs[k, 1]), int(pairs[k, 0]))
+    if any(info["counts"].get(cid, 0) != ts.count for cid, ts in out.items()):
+        return None
+    _examples(f, buf, out, first, info, report)
+    report.source = "summary"
+    report.chunks = len(info["chunks"])
+    report.messages = sum(ts.count for ts in out.values())
+    report.complete = True
+    return {c: t for c, t in out.items() if t.count}, info["schemas"], info["channels"]
+
+
+def _examples(f: LogFile, buf: np.ndarray, out: dict, first: dict, info: dict,
+              report: FileReport) -> None:
+    """The first message of each channel, from its chunk (decompressed and checked)."""
+    got: dict[int, Any] = {}
+
+    def consume(block: Block) -> None:
+        for k, cid in enumerate(block.fields["channel"].tolist()):
+            if cid in first and cid not in got:
+                fl = block.fields
+                got[cid] = (bytes(block.buf[fl["start"][k]:fl["end"][k]]),
+                            int(fl["log_time"][k]))
+
+    example_chunks(f.name, buf, {o for o, _r, _t in first.values()}, info, report, consume)
+    for cid, ts in out.items():
+        ts.example = got.get(cid)
+
+
+def inspect_mcap(path: str | Path, reports: list | None = None) -> list[TopicInfo]:
+    """Topics, message types, counts, rates, time span and field paths of an MCAP log.
+
+    Counts and times come from the summary where every file has one (``source`` of the
+    file reports: ``"summary"``), else from a scan of the records (``"scan"``).
+    """
     times: dict[str, list[np.ndarray]] = {}
     meta: dict[str, tuple[str, str]] = {}
     example: dict[str, Any] = {}
-    for f in files:
-        report = _scan_report(f)
-        decoders = _Decoders(f.name)
-        t_acc: dict[str, list[int]] = {}
-        for sc, ch, msg in scan_messages(f, report):
-            t_acc.setdefault(ch.topic, []).append(msg.log_time)
-            meta.setdefault(ch.topic, (sc.name if sc else "(no schema)", ch.message_encoding))
-            if ch.topic not in example:
-                try:
-                    example[ch.topic] = decoders.decode(sc, ch, msg)
-                except CubliError as exc:
-                    warnings.warn(str(exc), CubliWarning, stacklevel=2)
-                    example[ch.topic] = None
-        _refuse_unreadable(f, report)
-        _warn_scan(report)
-        for t, v in t_acc.items():
-            times.setdefault(t, []).append(np.asarray(v, dtype=np.int64))
+    for f in log_files(path):
+        report = FileReport(f.name, 0)
+        try:
+            with mapped(f.path, f.file_compression) as buf:
+                report.size = int(buf.size)
+                _inspect_file(f, buf, report, times, meta, example)
+        except HeaderCut as exc:
+            if not f.last:
+                raise
+            warnings.warn(f"{exc}; skipped", CubliWarning, stacklevel=2)
+            report.reader = "skipped"
+        if reports is not None:
+            reports.append(report)
     out = []
     for topic in sorted(times):
         tn = np.sort(np.concatenate(times[topic]))
@@ -509,3 +229,49 @@ def inspect_mcap(path: str | Path) -> list[TopicInfo]:
         out.append(TopicInfo(topic, meta[topic][0], meta[topic][1], int(n), float(t[0]),
                              float(t[-1]), rate, fields))
     return out
+
+
+def _inspect_file(f: LogFile, buf: np.ndarray, report: FileReport, times: dict, meta: dict,
+                  example: dict) -> None:
+    check_header(f.name, buf)
+    got = None
+    try:
+        got = _from_summary(f, buf, report)
+    except (RecordError, CubliError):
+        got = None
+    if got is None:
+        report.__dict__.update(FileReport(f.name, report.size).__dict__)
+        got = scan_messages(f, buf, report, salvage=True)
+        if report.messages == 0 and not report.complete:
+            raise CubliError(f"{f.path}: not a readable MCAP file (no message could be "
+                             f"read; {report.error or 'corrupt'} at byte "
+                             f"{report.stopped_at})")
+    text = report.problems()
+    if text is not None:
+        warnings.warn(text, CubliWarning, stacklevel=3)
+    per, schemas, channels = got
+    decoders = StockDecoders(f.name)
+    for cid, ts in per.items():
+        ch = channels.get(cid)
+        if ch is None or not ts.count:
+            continue
+        sc = schemas.get(ch.schema_id)
+        times.setdefault(ch.topic, []).extend(ts.times)
+        meta.setdefault(ch.topic, (sc.name if sc else "(no schema)", ch.message_encoding))
+        if ch.topic not in example and ts.example is not None:
+            example[ch.topic] = _decode_example(f, decoders, sc, ch, ts.example)
+
+
+def _decode_example(f: LogFile, decoders: StockDecoders, sc: Any, ch: Any,
+                    ex: tuple[bytes, int]) -> Any:
+    data, log_time = ex
+    try:
+        if f.message_compression == "zstd":
+            arr = np.frombuffer(data, np.uint8)
+            buf, s, e = decompress_payloads(f.name, ch.topic, arr, np.array([0]),
+                                            np.array([arr.size]))
+            data = bytes(buf[s[0]:e[0]])
+        return decoders.decode(sc, ch, data, log_time)
+    except CubliError as exc:
+        warnings.warn(str(exc), CubliWarning, stacklevel=4)
+        return None

@@ -5,9 +5,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
-from cubli_sysid.corner.params import CornerParams, params3d_from_mapping
+from cubli_sysid.corner.params import CornerParams, check_plausible3d, params3d_from_mapping
 from cubli_sysid.corner.tilt import ImuLayout, imu_layout_from_mapping
-from cubli_sysid.edge.params import EdgeParams, format_params, params_from_mapping
+from cubli_sysid.edge.params import (
+    EdgeParams,
+    check_plausible,
+    format_params,
+    params_from_mapping,
+)
 from cubli_sysid.models import PlantModel
 
 #: Shipped nominal parameter file of each model (``data/params/``).
@@ -24,11 +29,13 @@ def read_params(path: str | Path) -> EdgeParams:
     Raises
     ------
     CubliError
-        Missing or unparsable file, unknown keys, non-numeric or non-positive values.
+        Missing or unparsable file, unknown keys, non-numeric or non-positive values,
+        values outside their plausible range (:data:`cubli_sysid.edge.params.PLAUSIBLE`).
     """
     from cubli_sysid.io.files import load_toml
 
-    return params_from_mapping(load_toml(path, "parameter file"), origin=str(path))
+    params = params_from_mapping(load_toml(path, "parameter file"), origin=str(path))
+    return check_plausible(params, origin=str(path))
 
 
 def write_params(
@@ -64,7 +71,7 @@ def read_params3d(path: str | Path) -> CornerParams:
 
     p = Path(path)
     doc = load_toml(p, "parameter file")
-    return params3d_from_mapping(doc, origin=str(p))
+    return check_plausible3d(params3d_from_mapping(doc, origin=str(p)), origin=str(p))
 
 
 def nominal3d_path() -> Path:
@@ -101,7 +108,10 @@ def read_model_params(model: PlantModel, path: str | Path):
     """Read a parameter file of ``model`` (its ``from_mapping`` validates the table)."""
     from cubli_sysid.io.files import load_toml
 
-    return model.from_mapping(load_toml(path, "parameter file"), origin=str(path))
+    params = model.from_mapping(load_toml(path, "parameter file"), origin=str(path))
+    if isinstance(params, EdgeParams):
+        check_plausible(params, origin=str(path))
+    return params
 
 
 def write_model_params(model: PlantModel, path: str | Path, params, description: str = "",

@@ -128,8 +128,21 @@ def find_realizations(
     design: Design,
     reference: str = "r",
     threshold: float = MATCH_THRESHOLD,
+    order: Sequence[int] | str | None = None,
+    starts: Sequence[float] | None = None,
 ) -> list[Match]:
     """Locate every design realization in the segments by matching the logged reference.
+
+    Parameters
+    ----------
+    order : ``"file"`` or sequence of int, optional
+        The realizations were recorded one after the other in this order (``"file"``:
+        design order): the log's matching stretches, in time order, are assigned to them.
+        For logs where realizations share a reference waveform.
+    starts : sequence of float, optional
+        Start of each design realization (its first transient sample), in design order:
+        seconds on the log's clock (as printed, ``t = ... s``), or the sample index in a
+        segment without clock (experiment files).
 
     Returns
     -------
@@ -140,8 +153,12 @@ def find_realizations(
     ------
     CubliError
         A realization that matches nowhere (best correlation below ``threshold``), or two
-        realizations found overlapping.
+        realizations found overlapping (the message says how to give the order or starts).
     """
+    if starts is not None:
+        return _at_starts(segments, design, reference, threshold, starts)
+    if order is not None:
+        return _in_order(segments, design, reference, threshold, order)
     R = design.realizations
     out: list[Match] = []
     L = design.samples_per_realization
@@ -175,7 +192,7 @@ def find_realizations(
                 f"t = {seg.t0 + k / design.fs:.3f} s in {seg.source}; need >= {threshold}); "
                 "wrong design file, channel or scale?")
         seg = segments[si]
-        t_start = seg.t0 + k / design.fs if np.isfinite(seg.t0) else None
+        t_start = round(seg.t0 + k / design.fs, 9) if np.isfinite(seg.t0) else None
         out.append(Match(i, si, k, m, g, t_start, seg.source))
         _warn_extra_periods(seg.signals[reference], k, design, i, reference, seg.source,
                             threshold)
@@ -183,7 +200,7 @@ def find_realizations(
             c = ncc.copy()
             if sj == si:
                 c[max(k - L // 2, 0):k + L // 2] = 0.0
-            if c.size and c.max() >= threshold:
+            if c.size and c.max() >= max(threshold, 0.95 * m):  # nearly as good a match
                 warnings.warn(
                     f"signal {reference}: design realization {i} also matches in "
                     f"{segments[sj].source} (correlation {c.max():.3f}); using the best "
@@ -192,9 +209,98 @@ def find_realizations(
         for b in out:
             if a.realization < b.realization and a.segment == b.segment \
                     and abs(a.start - b.start) < L:
+                found = _stretches(segments, design, reference, threshold)
+                listed = ", ".join(_where(segments, design, si, k) for si, k in found[:12])
                 raise CubliError(
                     f"signal {reference}: design realizations {a.realization} and "
-                    f"{b.realization} were found overlapping in {segments[a.segment].source}")
+                    f"{b.realization} were found overlapping in {segments[a.segment].source} "
+                    f"(their references look alike); the log has {len(found)} matching "
+                    f"stretch(es), starting at {listed or 'none'}: give "
+                    "--realization-order file (recorded in design order), "
+                    "--realization-order 1,0,... (the design realization of each stretch in "
+                    "time order), or --starts with one start per design realization")
+    return out
+
+
+def _where(segments: Sequence[Segment], design: Design, si: int, k: int) -> str:
+    seg = segments[si]
+    return (f"{seg.t0 + k / design.fs:.3f}" if np.isfinite(seg.t0)
+            else f"sample {k} of {seg.source}")
+
+
+def _stretches(segments: Sequence[Segment], design: Design, reference: str,
+               threshold: float) -> list[tuple[int, int]]:
+    """(segment, start) of every stretch matching any design realization, in time order
+    (peaks of the correlation; peaks of different realizations less than half a
+    realization apart are one stretch)."""
+    L = design.samples_per_realization
+    out = []
+    for si, seg in enumerate(segments):
+        x = seg.signals[reference]
+        if x.size < L:
+            continue
+        best = np.max([_ncc(x, design.r_full(i))[0] for i in range(design.realizations)],
+                      axis=0)
+        cand = np.flatnonzero(best >= threshold)
+        while cand.size:
+            k = int(cand[np.argmax(best[cand])])
+            out.append((si, k))
+            cand = cand[np.abs(cand - k) >= L // 2]
+    return sorted(out)
+
+
+def _match_at(segments: Sequence[Segment], design: Design, reference: str, i: int,
+              si: int, k: int, threshold: float) -> Match:
+    seg = segments[si]
+    tmpl = design.r_full(i)
+    x = seg.signals[reference]
+    if k < 0 or k + tmpl.size > x.size:
+        raise CubliError(f"signal {reference}: design realization {i} at "
+                         f"{_where(segments, design, si, k)} runs past the end of "
+                         f"{seg.source}: too few periods")
+    w = x[k:k + tmpl.size]
+    e_t, e_w = float(tmpl @ tmpl), float(w @ w)
+    m = float(w @ tmpl) / np.sqrt(e_w * e_t) if e_w > 0 else 0.0
+    if m < threshold:
+        raise CubliError(f"signal {reference}: design realization {i} does not match at "
+                         f"{_where(segments, design, si, k)} in {seg.source} (normalised "
+                         f"correlation {m:.3f}; need >= {threshold})")
+    t_start = round(seg.t0 + k / design.fs, 9) if np.isfinite(seg.t0) else None
+    return Match(i, si, k, m, float(w @ tmpl) / e_t, t_start, seg.source)
+
+
+def _in_order(segments: Sequence[Segment], design: Design, reference: str, threshold: float,
+              order: Sequence[int] | str) -> list[Match]:
+    R = design.realizations
+    order = list(range(R)) if order == "file" else [int(i) for i in order]
+    if sorted(order) != list(range(R)):
+        raise CubliError(f"--realization-order {','.join(map(str, order))}: give each of the "
+                         f"design's realizations 0..{R - 1} once")
+    found = _stretches(segments, design, reference, threshold)
+    if len(found) != R:
+        raise CubliError(f"signal {reference}: {len(found)} stretch(es) of the log match the "
+                         f"design, the design has {R} realizations; give --starts instead")
+    out = [_match_at(segments, design, reference, i, si, k, threshold)
+           for i, (si, k) in zip(order, found, strict=True)]
+    return sorted(out, key=lambda m: m.realization)
+
+
+def _at_starts(segments: Sequence[Segment], design: Design, reference: str, threshold: float,
+               starts: Sequence[float]) -> list[Match]:
+    if len(starts) != design.realizations:
+        raise CubliError(f"--starts: {len(starts)} value(s), the design has "
+                         f"{design.realizations} realizations (one start each, design order)")
+    out = []
+    for i, t in enumerate(starts):
+        hit = None
+        for si, seg in enumerate(segments):
+            k = int(round((t - seg.t0) * design.fs)) if np.isfinite(seg.t0) else int(t)
+            if 0 <= k < seg.length and (np.isfinite(seg.t0) or float(t).is_integer()):
+                hit = (si, k)
+                break
+        if hit is None:
+            raise CubliError(f"--starts: {t} is in no stretch of the log")
+        out.append(_match_at(segments, design, reference, i, *hit, threshold))
     return out
 
 
@@ -223,6 +329,15 @@ def transient_check(design: Design, realization: Mapping[str, np.ndarray],
     X = period_spectra(np.stack([np.asarray(realization[s], dtype=float) for s in signals]),
                        N, design.lines, skip=Pt, periods=P)  # (ns, P, F)
     return transient_from_spectra(X, signals)
+
+
+def transient_unchecked(design: Design) -> str | None:
+    """Why the residual-transient check cannot be made (None if it can)."""
+    if design.periods >= 3:
+        return None
+    return (f"residual transient not checked: the check compares the first kept period with "
+            f"at least two others, and the design keeps P = {design.periods} period(s); "
+            "more periods (or a transient period more) make sure")
 
 
 def transient_from_spectra(X: np.ndarray, signals: Sequence[str]) -> dict[str, float]:

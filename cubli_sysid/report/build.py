@@ -165,7 +165,7 @@ def _frf_section(frf: FRFData, band, G_model: Mapping[str, np.ndarray],
                  "nonlinear-variance estimate) are expected by chance.")
     frf_plots = []
     for i, name in enumerate(frf.outputs):
-        unit = g_unit_of(name, frf.input)
+        unit = g_unit_of(name, frf.input, frf.quality.get("units"))
         gm = G_model.get(name)
         note = ""
         if gm is not None and fit_outputs and name not in fit_outputs:
@@ -347,7 +347,7 @@ def _file_parts(path: Path):
 
     from cubli_sysid.experiment import SIGNAL_UNITS
     from cubli_sysid.io.h5safe import open_h5, read_array, safe_child
-    from cubli_sysid.io.hdf5 import read_design_group
+    from cubli_sysid.io.hdf5 import MAX_DESIGN_SAMPLES, read_design_group
 
     design = None
     time_data = None
@@ -362,8 +362,8 @@ def _file_parts(path: Path):
                 g0 = safe_child(rg, keys[0], h5py.Group)
                 sig = {}
                 for name in SIGNAL_UNITS:
-                    if name in g0:
-                        x = read_array(g0, name, ndim=1)
+                    if name in g0:  # bounded: a time view, not a memory bomb
+                        x = read_array(g0, name, ndim=1, max_elements=MAX_DESIGN_SAMPLES)
                         sig[name] = x
                 if len({v.size for v in sig.values()}) == 1:
                     time_data = sig
@@ -393,6 +393,12 @@ def collect_report(
 
     frf_path = Path(frf_path)
     frf = read_frf(frf_path)
+    if frf.nu > 1:  # a multi-input FRF: the grid report of report/mimo.py
+        from cubli_sysid.report.mimo import collect_mimo_report
+
+        if fit_path is not None:
+            raise CubliError("a multi-input FRF has no fit to report yet (no --fit)")
+        return collect_mimo_report(frf_path, frf, experiment_path, title, realization)
     design, time_data = _file_parts(frf_path)
     sources = [SourceFile("FRF", frf_path.name, sha256_file(frf_path),
                           _root_attr(frf_path, "tool_version"))]

@@ -83,7 +83,7 @@ def _frf_stats_table(frf: FRFData, band) -> Table:
             ratio = vt / vn
         inside = ("–" if band is None else
                   str(int(np.sum((ratio >= band[0]) & (ratio <= band[1])))))
-        rows.append((name, g_unit_of(name, frf.input),
+        rows.append((name, g_unit_of(name, frf.input, frf.quality.get("units")),
                      _num(np.nanmedian(snr[np.isfinite(snr)]) if np.any(np.isfinite(snr))
                           else None, 3),
                      _num(np.nanmin(snr[np.isfinite(snr)]) if np.any(np.isfinite(snr))
@@ -97,17 +97,21 @@ def _frf_stats_table(frf: FRFData, band) -> Table:
     return Table("frf-stats", "FRF quality per output", head, tuple(rows))
 
 
-def g_unit_of(output: str, input_name: str = "u") -> str:
-    """Unit of the FRF ``input -> output`` from the signal units (A for u and r)."""
+def g_unit_of(output: str, input_name: str = "u", units: Mapping | None = None) -> str:
+    """Unit of the FRF ``input -> output``: the signal units of the log (``units``, from
+    the channel map or the file), else the defaults of the known names (A for u and r)."""
     from cubli_sysid.experiment import SIGNAL_UNITS
     from cubli_sysid.plots import g_unit
 
-    return g_unit(SIGNAL_UNITS.get(output, OUTPUT_UNITS.get(output, "")),
-                  SIGNAL_UNITS.get(input_name, "") or "input unit")
+    def of(name: str, default: str) -> str:
+        u = units.get(name) if isinstance(units, Mapping) else None
+        return u if isinstance(u, str) and u else SIGNAL_UNITS.get(name, default)
+
+    return g_unit(of(output, OUTPUT_UNITS.get(output, "")), of(input_name, "") or "input unit")
 
 
 #: Quality entries shown in tables of their own (or already in the FRF table).
-_QUALITY_TABLED = ("realizations", "transient", "summary")
+_QUALITY_TABLED = ("realizations", "transient", "summary", "readers")
 
 
 def _quality_rows(quality: Mapping) -> list[tuple[str, str]]:

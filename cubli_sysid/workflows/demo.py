@@ -128,12 +128,15 @@ def run_demo(
     from cubli_sysid.edge.simulation import SimSettings, simulate_edge
     from cubli_sysid.excitation.design import design_multisine
     from cubli_sysid.frf.estimator import estimate_frf, frf_summary
-    from cubli_sysid.io.hdf5 import write_design, write_experiment
+    from cubli_sysid.io.hdf5 import SEED_LIMIT, check_seed, write_design, write_experiment
     from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
     from cubli_sysid.workflows.estimate import estimate_logs
     from cubli_sysid.workflows.fit import run_fit
     from cubli_sysid.workflows.report import write_report
 
+    if check_seed(seed) >= SEED_LIMIT - 1:  # the simulation takes seed + 1
+        raise CubliError(f"--seed must be at most {SEED_LIMIT - 2} (the simulation uses "
+                         f"seed + 1), got {seed}")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise CubliError(f"demo output {out} exists and is not a directory")

@@ -5,11 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from cubli_sysid.edge.params import check_plausible_value
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.estimator import fit_frf
 from cubli_sysid.fit.result import FitResult
-from cubli_sysid.io.fit_json import write_fit_json
-from cubli_sysid.io.params import load_model_nominal, read_model_params, write_model_params
+from cubli_sysid.io.files import atomic_outputs
+from cubli_sysid.io.fit_json import fit_json_text
+from cubli_sysid.io.params import load_model_nominal, read_model_params
 from cubli_sysid.models import get_model, model_for
 
 
@@ -51,14 +55,48 @@ def run_fit(
     model = model_for(frf.inputs, frf.outputs) if model is None else model
     start = (read_model_params(model, params_path) if params_path
              else load_model_nominal(model))
-    result = fit_frf(frf, start=start, nominal=start, frf_file=Path(frf_path).name,
-                     frf_sha256=sha256_file(frf_path), model=model, **kwargs)
-    write_fit_json(out_path, result, force=force, inputs=inputs)
+    if model.name == "edge":
+        for name, value in (kwargs.get("fixed") or {}).items():
+            check_plausible_value(name, float(value), "--fix")
+    try:
+        result = fit_frf(frf, start=start, nominal=start, frf_file=Path(frf_path).name,
+                         frf_sha256=sha256_file(frf_path), model=model, **kwargs)
+    except NUMERICAL_ERRORS as exc:
+        if not is_numerical_failure(exc):
+            raise
+        raise CubliError(f"the fit of {Path(frf_path).name} failed numerically "
+                         f"({type(exc).__name__}: {exc}); check the start values (--params) "
+                         "and --fix values") from exc
+    texts = [fit_json_text(result)]
     if params_out is not None:
         desc = (f"fitted by cubli-sysid fit from {Path(frf_path).name} "
                 f"(free: {', '.join(result.free)}; verdict: {result.verdict})")
         sources = {n: f"fit, std {result.std[n]:.3g} {model.param_info[n].unit}"
                    for n in result.free}
-        write_model_params(model, params_out, result.params, description=desc,
-                           sources=sources, force=force)
+        texts.append(model.format(result.params, desc, sources))
+    # both files or neither: renamed into place together once both are written
+    outputs = [out_path] + ([params_out] if params_out is not None else [])
+    with atomic_outputs(outputs, force=force, inputs=inputs) as tmps:
+        for tmp, text in zip(tmps, texts, strict=True):
+            tmp.write_text(text, encoding="utf-8")
     return result
+
+
+#: Exceptions of the numerical libraries that extreme (but accepted) values can raise;
+#: commands report them as one-line errors naming the step (see
+#: :func:`is_numerical_failure`).
+NUMERICAL_ERRORS = (np.linalg.LinAlgError, OverflowError, FloatingPointError, ValueError,
+                    ZeroDivisionError)
+
+
+def is_numerical_failure(exc: BaseException) -> bool:
+    """True for a failure of the numerics (overflow, a singular or non-finite matrix), not
+    a programming error: every :data:`NUMERICAL_ERRORS` but a ValueError, and a ValueError
+    only when it is about non-finite numbers (scipy's "array must not contain infs or
+    NaNs", "Residuals are not finite")."""
+    if not isinstance(exc, NUMERICAL_ERRORS):
+        return False
+    if type(exc) is ValueError:
+        text = str(exc).lower()
+        return any(w in text for w in ("inf", "nan", "finite", "overflow", "singular"))
+    return True

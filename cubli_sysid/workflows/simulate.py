@@ -12,6 +12,9 @@ from cubli_sysid.edge.params import NOMINAL
 from cubli_sysid.edge.simulation import SimResult, SimSettings, simulate_edge
 from cubli_sysid.errors import CubliError
 from cubli_sysid.io.corner_log import write_corner_hdf5, write_corner_mcap
+from cubli_sysid.io.files import atomic_outputs
+from cubli_sysid.io.hdf5 import check_seed
+from cubli_sysid.workflows.fit import NUMERICAL_ERRORS, is_numerical_failure
 
 # --------------------------------------------------------------------------- files
 
@@ -74,6 +77,7 @@ def simulate_files(
     from cubli_sysid.io.params import read_params
 
     output_format(output)
+    seed = check_seed(seed)
     inputs = [p for p in (design_path, params_path, controller_params_path) if p is not None]
     check_output_path(output, force=force, inputs=inputs)
     if no_noise:
@@ -106,7 +110,13 @@ def simulate_files(
             from None
     if no_noise:
         settings = settings.without_noise()
-    result = simulate_edge(design, params, ctrl, settings, seed)
+    try:
+        result = simulate_edge(design, params, ctrl, settings, seed)
+    except NUMERICAL_ERRORS as exc:
+        if not is_numerical_failure(exc):
+            raise
+        raise CubliError(f"the simulation failed numerically ({type(exc).__name__}: {exc}); "
+                         "check the values of --params and --controller-params") from exc
     write_sim_result(output, result, force=force, inputs=inputs)
     return result
 
@@ -123,6 +133,7 @@ def run_corner_simulation(
     seed: int = 0,
     force: bool = False,
     mcap_output: str | Path | None = None,
+    controller_params_path: str | Path | None = None,
 ) -> CornerResult:
     """Read inputs, simulate corner balancing, write the HDF5 log (and optionally MCAP).
 
@@ -137,22 +148,27 @@ def run_corner_simulation(
         3D parameter TOML (``[parameters]`` and ``[imu]`` tables); default the shipped
         ``cubli-3d-nominal.toml``.
     design_path : path-like, optional
-        Design HDF5 (single-input, from ``cubli-sysid design``); spread over the three
-        wheels with :meth:`CornerDesign.from_design`. Without it the Cubli balances
-        unexcited for ``settings.duration``.
+        Design HDF5: a 3-input orthogonal design (``cubli-sysid design --inputs 3``, group
+        ``/design3d``), or a single-input design spread over the three wheels with
+        :meth:`CornerDesign.from_design`. Without it the Cubli balances unexcited for
+        ``settings.duration``.
     settings : CornerSettings
     seed : int
     force : bool
         Replace existing outputs.
     mcap_output : path-like, optional
         Also write a ROS 2 MCAP log (:func:`write_corner_mcap`).
+    controller_params_path : path-like, optional
+        3D parameter TOML the LQR is designed from; default the shipped nominal model
+        (as on the edge, the controller knows the nominal Cubli, the plant may differ).
+        A plant this controller does not stabilise is refused before simulating.
 
     Returns
     -------
     CornerResult
     """
+    from cubli_sysid.io.design3d import read_any_design
     from cubli_sysid.io.files import check_output_path
-    from cubli_sysid.io.hdf5 import read_design
     from cubli_sysid.io.params import (
         load_nominal3d,
         load_nominal_layout,
@@ -160,7 +176,8 @@ def run_corner_simulation(
         read_params3d,
     )
 
-    inputs = [p for p in (params_path, design_path) if p is not None]
+    seed = check_seed(seed)
+    inputs = [p for p in (params_path, design_path, controller_params_path) if p is not None]
     check_output_path(output, force=force, inputs=inputs)
     if mcap_output is not None:
         check_output_path(mcap_output, force=force, inputs=inputs)
@@ -170,11 +187,23 @@ def run_corner_simulation(
         params, layout = load_nominal3d(), load_nominal_layout()
     else:
         params, layout = read_params3d(params_path), read_imu_layout(params_path)
-    design = read_design(design_path) if design_path is not None else None
-    res = simulate_corner(params, design, settings, seed, layout=layout)
-    write_corner_hdf5(output, res, force=force)
-    if mcap_output is not None:
-        write_corner_mcap(mcap_output, res, force=force)
+    ctrl = (load_nominal3d() if controller_params_path is None
+            else read_params3d(controller_params_path))
+    design = read_any_design(design_path) if design_path is not None else None
+    try:
+        res = simulate_corner(params, design, settings, seed, controller_params=ctrl,
+                              layout=layout)
+    except NUMERICAL_ERRORS as exc:
+        if not is_numerical_failure(exc):
+            raise
+        raise CubliError(f"the corner simulation failed numerically ({type(exc).__name__}: "
+                         f"{exc}); check the values of --params") from exc
+    # the HDF5 and the MCAP log, both or neither: renamed into place together
+    outputs = [output] + ([mcap_output] if mcap_output is not None else [])
+    with atomic_outputs(outputs, force=force, inputs=inputs) as tmps:
+        write_corner_hdf5(tmps[0], res, force=True)
+        if mcap_output is not None:
+            write_corner_mcap(tmps[1], res, force=True)
     return res
 
 
@@ -192,4 +221,15 @@ def summary(result: CornerResult) -> dict[str, float | int | str]:
         "saturated_fraction": float(md["saturated_fraction"]),
         "u_rms_A": float(np.sqrt(np.mean(u**2))),
         "equilibrium_deg": ", ".join(f"{v:.2f}" for v in md["equilibrium_deg"]),
+        "balance_point": _balance_text(md.get("balance_point", {})),
     }
+
+
+def _balance_text(bp: dict) -> str:
+    """One line on how the controller regulates the balance point."""
+    if not bp:
+        return "?"
+    sp = ", ".join(f"{v:.2f}" for v in bp["setpoint_deg"])
+    return (f"{bp['method']} (setpoint pitch, roll = {sp} deg, {bp['setpoint_source']}; "
+            f"plant's balance point {', '.join(f'{v:+.2f}' for v in bp['plant_offset_deg'])} "
+            "deg from it)")

@@ -1,0 +1,247 @@
+"""Monte Carlo validation of the default estimate + fit: the sample ML cost, its efficiency
+against the Cramer-Rao bound, and the transient removal by the local polynomial method.
+
+Every experiment is a new random-phase design (0.1 to 5 Hz, R = 4, P = 7, one transient
+period unless ``--transient-periods``) and a new seed of the project's nonlinear
+closed-loop simulator (``simulate_edge``: true plant off nominal, LQR from the nominal
+parameters). Each experiment is estimated twice, with the default ``transient="lpm"`` and
+with ``"skip"`` (the period-scatter estimator), and fitted with both costs on the same
+data:
+
+- ``default/sml``: ``fit_frf`` defaults (three outputs, noise weighting, sample ML cost)
+  on the LPM FRF -- what ``estimate`` + ``fit`` do by default;
+- ``default/paper``: the same FRF with the paper's cost (eq. 31);
+- ``default/paper/skip``: eq. 31 on the skip FRF (the behaviour before the LPM);
+- ``g2/sml``, ``g2/paper``: omega_h alone with the total variance, Theta_w held (the
+  paper's G2 fit), on the LPM FRF.
+
+Per fit and free parameter it reports the bias of the mean over the empirical std of the
+estimates (against the linearised truth: the plant's ``C_w`` plus the Bussgang damping of
+the Coulomb friction, per run), the empirical std over the rms reported std, the coverage
+of the 95 % intervals (``value +- t95 std`` around the run's linearised truth), the
+empirical std over the Cramer-Rao bound
+computed from the Monte Carlo's own FRF covariance (the scatter of G over the runs: the
+physical limit of the experiment) and over the bound the fit JSON reports, the mean cost
+over its mean expectation, the z statistics, the verdict rates and how often the
+nonlinear-distortion detector fired. Per FRF and output: the mean var_noise and var_total
+over the scatter of G (median over the lines, and the lowest line), the bias of G per line
+over its std, and how often the LPM's transient check was significant.
+
+Run by hand (2 worker processes)::
+
+    python benchmarks/mc_sml.py --runs 100                        # both friction cases
+    python benchmarks/mc_sml.py --runs 200 --coulomb 0 --transient-periods 0 --frf-only
+    python benchmarks/mc_sml.py --runs 100 --coulomb 0 --slow-loop --frf-only
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only cost
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.stats  # noqa: E402
+
+from cubli_sysid import edge  # noqa: E402
+from cubli_sysid.edge.simulation import SimSettings, simulate_edge  # noqa: E402
+from cubli_sysid.excitation.design import design_multisine  # noqa: E402
+from cubli_sysid.fit.crb import crb_from_covariance  # noqa: E402
+from cubli_sysid.fit.estimator import fit_frf  # noqa: E402
+from cubli_sysid.frf.estimator import estimate_frf  # noqa: E402
+
+NOM = edge.NOMINAL
+#: The simulated plant: off nominal by -8 % to +40 % (as benchmarks/mc_fit.py).
+TRUE = NOM.replace(C_w=0.07e-3, Theta=5.8e-3, Theta_w=0.52e-3, l_h=0.08)
+#: A controller designed from a badly wrong model (l_h x 4, K_m x 0.35): its wheel-speed
+#: loop has a time constant of 7.3 s (the nominal LQR's: 1.1 s), so one 10 s transient
+#: period leaves about a quarter of the start-up transient and the slow mode wanders.
+SLOW_CONTROLLER = NOM.replace(l_h=NOM.l_h * 4, K_m=NOM.K_m * 0.35)
+OUTPUTS = ("theta_h", "omega_h", "omega_w")
+FITS = {
+    "default": {"outputs": None, "weight": None, "fixed": None},
+    "g2": {"outputs": ["omega_h"], "weight": "total", "fixed": {"Theta_w": TRUE.Theta_w}},
+}
+#: (name, FRF, fit configuration, cost)
+RUNS = (("default/sml", "lpm", "default", "sml"),
+        ("default/paper", "lpm", "default", "paper"),
+        ("default/paper/skip", "skip", "default", "paper"),
+        ("g2/sml", "lpm", "g2", "sml"),
+        ("g2/paper", "lpm", "g2", "paper"))
+
+
+def run_one(job: tuple) -> dict:
+    """One experiment: simulate, estimate (lpm and skip), fit (:data:`RUNS`)."""
+    i, case = job
+    seed = case["seed"] + i
+    design = design_multisine(seed=1 + seed, transient_periods=case["transient_periods"])
+    settings = SimSettings(coulomb=case["coulomb"], **case.get("noise", {}))
+    ctrl = SLOW_CONTROLLER if case["slow_loop"] else NOM
+    sim = simulate_edge(design, TRUE, controller_params=ctrl, settings=settings, seed=seed)
+    reals = sim.experiment.realizations
+    out: dict = {"truth": sim.experiment.metadata["true_params_linear"], "frf": {},
+                 "fits": {}}
+    frfs = {k: estimate_frf(design, reals, transient=k) for k in ("lpm", "skip")}
+    for k, frf in frfs.items():
+        tr = frf.quality["transient_removal"]["signals"]
+        out["frf"][k] = {"G": frf.G[:, 0], "var_noise": frf.var_noise[:, 0],
+                         "var_total": frf.var_total[:, 0],
+                         "flag": [bool(tr[s]["significant"]) for s in OUTPUTS],
+                         "level_db": [tr[s]["level_db"] for s in OUTPUTS]}
+    if case["frf_only"]:
+        return out
+    for name, fk, cfg, cost in RUNS:
+        res = fit_frf(frfs[fk], cost=cost, n_starts=case["starts"], **FITS[cfg])
+        u, v = res.uncertainty, res.validation
+        out["fits"][name] = {
+            "free": list(res.free), "est": [getattr(res.params, n) for n in res.free],
+            "std": [res.std[n] for n in res.free], "t95": u["t95"],
+            "crb": [res.crb_std[n] for n in res.free], "cost": res.cost,
+            "expected": res.expected_cost, "cost_std": res.cost_std, "z": v["z"],
+            "model_error": res.verdict == "model error",
+            "beyond_nonlinear": bool(res.verdict == "model error"
+                                     and not v["within_nonlinear"]),
+            "nonlinear": bool(v["nonlinear"]), "method": u["method"],
+            "converged": bool(res.converged)}
+    return out
+
+
+def _mc_crb(G: np.ndarray, truth: dict, rows: list[int], free: list[str],
+            fs: float = 50.0) -> dict:
+    """Cramer-Rao bound from the Monte Carlo's own FRF covariance: the sample covariance
+    of G (runs, 3, F) at each line, information unbiased by (nu - p) / nu."""
+    f = np.arange(1, G.shape[-1] + 1) * 0.1
+    p_true = NOM.replace(**{k: v for k, v in truth.items() if k in NOM.as_dict()})
+    _, dG = edge.frf_sampled_sensitivity(p_true, f, fs, free)  # (n, 3, F)
+    J = np.moveaxis(dG[:, rows], 0, -1).swapaxes(0, 1)  # (F, m, n)
+    d = G[:, rows] - G[:, rows].mean(0)  # (runs, m, F)
+    nu = G.shape[0] - 1
+    Sigma = np.einsum("rif,rjf->fij", d, np.conj(d)) / nu
+    crb = crb_from_covariance(J, Sigma, (nu - len(rows)) / nu)
+    return {n: float(np.sqrt(crb[i, i])) for i, n in enumerate(free)}
+
+
+def summarize_frfs(recs: list[dict]) -> dict:
+    """var_noise / var_total over the scatter of G, bias of G per line, transient flags."""
+    out = {}
+    G0 = edge.frf_sampled(NOM.replace(**{k: v for k, v in recs[0]["truth"].items()
+                                         if k in NOM.as_dict()}), np.arange(1, 51) * 0.1,
+                          50.0)
+    for k in ("lpm", "skip"):
+        G = np.array([r["frf"][k]["G"] for r in recs])
+        vn = np.array([r["frf"][k]["var_noise"] for r in recs]).mean(0)
+        vt = np.array([r["frf"][k]["var_total"] for r in recs]).mean(0)
+        emp = np.var(G, axis=0, ddof=1)
+        bias = np.abs(G.mean(0) - G0) / np.sqrt(emp)
+        flag = np.array([r["frf"][k]["flag"] for r in recs]).mean(0)
+        level = np.array([[x if x is not None else np.nan for x in r["frf"][k]["level_db"]]
+                          for r in recs])
+        out[k] = {o: {
+            "var_noise_over_scatter_median": float(np.median(vn[i] / emp[i])),
+            "var_noise_over_scatter_line1": float(vn[i, 0] / emp[i, 0]),
+            "var_total_over_scatter_median": float(np.median(vt[i] / emp[i])),
+            "bias_over_std_max": float(bias[i].max()),
+            "bias_over_std_line1": float(bias[i, 0]),
+            "bias_chi2_p": float(scipy.stats.chi2.sf(len(recs) * np.sum(bias[i] ** 2) * 2,
+                                                     2 * bias[i].size)),
+            "transient_flag_fraction": float(flag[i]),
+            "transient_level_db_mean": float(np.nanmean(level[:, i])),
+        } for i, o in enumerate(OUTPUTS)}
+    out["bias_standard_error"] = float(1 / np.sqrt(len(recs)))
+    return out
+
+
+def summarize_fits(recs: list[dict]) -> dict:
+    """Per fit: bias, std ratio, coverage, CRB efficiency, cost, verdicts, detector."""
+    out = {}
+    truth = [r["truth"] for r in recs]
+    mean_truth = {k: float(np.mean([t[k] for t in truth])) for k in truth[0]}
+    for name, fk, cfg, _cost in RUNS:
+        fr = [r["fits"][name] for r in recs]
+        free = fr[0]["free"]
+        est, std = np.array([x["est"] for x in fr]), np.array([x["std"] for x in fr])
+        crb_rep = np.array([x["crb"] for x in fr])
+        tv = np.array([[t[n] for n in free] for t in truth])
+        t95 = np.array([x["t95"] for x in fr])[:, None]
+        err = est - tv
+        emp = est.std(0, ddof=1)  # scatter of the estimates (as the reported std claims)
+        rows = [0, 1, 2] if cfg == "default" else [1]
+        G = np.array([r["frf"][fk]["G"] for r in recs])
+        crb_mc = _mc_crb(G, mean_truth, rows, free)
+        cost, exp_ = np.array([x["cost"] for x in fr]), np.array([x["expected"] for x in fr])
+        z = np.array([x["z"] for x in fr])
+        out[name] = {
+            "parameters": {n: {
+                "bias_over_std": float(err[:, j].mean() / emp[j]),
+                "std_ratio": float(emp[j] / np.sqrt(np.mean(std[:, j] ** 2))),
+                "coverage_95": float(np.mean(np.abs(err[:, j]) <= t95[:, 0] * std[:, j])),
+                "std_over_crb_mc": float(emp[j] / crb_mc[n]),
+                "std_over_crb_reported": float(emp[j] / np.sqrt(np.mean(crb_rep[:, j] ** 2))),
+                "empirical_std": float(emp[j]), "crb_mc": crb_mc[n],
+            } for j, n in enumerate(free)},
+            "cost_ratio": float(cost.mean() / exp_.mean()),
+            "z_mean": float(z.mean()), "z_std": float(z.std(ddof=1)),
+            "cost_std_empirical": float(cost.std(ddof=1)),
+            "cost_std_reported_mean": float(np.mean([x["cost_std"] for x in fr])),
+            "model_error_fraction": float(np.mean([x["model_error"] for x in fr])),
+            "beyond_nonlinear_fraction": float(np.mean([x["beyond_nonlinear"] for x in fr])),
+            "detector_fired_fraction": float(np.mean([x["nonlinear"] for x in fr])),
+            "realization_level_fraction": float(np.mean([x["method"] == "realizations"
+                                                         for x in fr])),
+            "converged_fraction": float(np.mean([x["converged"] for x in fr])),
+        }
+    return out
+
+
+def run_case(runs: int, coulomb: float, seed: int, transient_periods: int = 1,
+             slow_loop: bool = False, frf_only: bool = False, starts: int = 4,
+             workers: int = 2, noise: dict | None = None) -> dict:
+    """``runs`` experiments of one case, on ``workers`` processes; the summaries."""
+    case = {"coulomb": coulomb, "seed": seed, "transient_periods": transient_periods,
+            "slow_loop": slow_loop, "frf_only": frf_only, "starts": starts,
+            "noise": noise or {}}
+    with ProcessPoolExecutor(workers) as ex:
+        recs = list(ex.map(run_one, [(i, case) for i in range(runs)], chunksize=4))
+    out = {"case": case, "runs": runs, "frf": summarize_frfs(recs)}
+    if not frf_only:
+        out["fits"] = summarize_fits(recs)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=100, help="experiments per case")
+    ap.add_argument("--coulomb", type=float, action="append",
+                    help="Coulomb torque(s) [N m] (default: 0 and the simulator default)")
+    ap.add_argument("--seed", type=int, default=170_000, help="seed of the first experiment")
+    ap.add_argument("--transient-periods", type=int, default=1)
+    ap.add_argument("--slow-loop", action="store_true",
+                    help="controller with a 7.3 s wheel-speed loop (SLOW_CONTROLLER), input "
+                         "noise 2 mA and wheel-speed noise 5 mrad/s")
+    ap.add_argument("--frf-only", action="store_true", help="estimate only, no fits")
+    ap.add_argument("--starts", type=int, default=4, help="optimiser starts of each fit")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    cases = args.coulomb if args.coulomb is not None else [0.0, SimSettings().coulomb]
+    noise = {"input_noise": 0.002, "wheel_noise": 0.005} if args.slow_loop else None
+    t0 = time.time()
+    result = {"benchmark": "mc_sml", "true": TRUE.as_dict(), "cases": {}}
+    for cc in cases:
+        result["cases"][f"coulomb={cc:g}"] = run_case(
+            args.runs, cc, args.seed, args.transient_periods, args.slow_loop, args.frf_only,
+            args.starts, args.workers, noise)
+    result["seconds"] = round(time.time() - t0, 1)
+    json.dump(result, sys.stdout, indent=1)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

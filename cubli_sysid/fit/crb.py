@@ -1,0 +1,73 @@
+"""The Cramer-Rao bound of an experiment: the smallest covariance its FRF allows.
+
+For FRF errors ``G_hat - G(eta)`` that are circular complex Gaussian with covariance
+``Sigma_k`` at line k, independent over the lines, the Fisher information of the real
+parameters is ``I = 2 sum_k Re J_k^H Sigma_k^-1 J_k`` with ``J_k = dG/d eta`` of the fitted
+elements, and no unbiased estimator has a covariance below ``I^-1``. With the true
+``Sigma_k`` (a Monte Carlo's scatter of ``G_hat``) this is the physical limit of the
+experiment (:func:`crb_from_covariance`). A single experiment has only estimates of
+``Sigma_k``: the total covariance (noise and stochastic nonlinear distortions) from
+``R - 1`` degrees of freedom, singular as a matrix for ``R - 1 < ny``, and the noise
+covariance from many more. :func:`crb_from_frf` takes the shape of ``Sigma_k`` from the
+noise covariance and its level from the total one, ``Sigma_k = kappa_k N_k`` with
+``kappa_k = tr(N_k^-1 S_k) / p`` (for one element: ``Sigma_k = S_k``), and scales the
+information of each line by ``(p M - 1) / (p M)``, which makes it unbiased when ``S_k`` is a
+sample covariance of ``M`` degrees of freedom (``E 1/kappa_hat = p M / ((p M - 1) kappa)``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def crb_from_covariance(J: np.ndarray, Sigma: np.ndarray,
+                        info_scale: np.ndarray | float = 1.0) -> np.ndarray:
+    """Cramer-Rao bound ``(2 sum_k s_k Re J_k^H Sigma_k^-1 J_k)^-1``.
+
+    Parameters
+    ----------
+    J : ndarray, shape (F, m, n), complex
+        Derivatives of the m fitted FRF elements with respect to the n parameters.
+    Sigma : ndarray, shape (F, m, m), complex
+        Covariance of the FRF errors at each line.
+    info_scale : float or ndarray, shape (F,)
+        Factor ``s_k`` on the information of each line.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        ``nan`` where the information is singular.
+    """
+    W = np.linalg.inv(0.5 * (Sigma + np.conj(np.swapaxes(Sigma, 1, 2))))
+    s = np.broadcast_to(np.asarray(info_scale, dtype=float), (J.shape[0],))
+    info = 2.0 * np.real(np.einsum("f,fia,fij,fjb->ab", s, np.conj(J), W, J))
+    try:
+        return np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return np.full(info.shape, np.nan)
+
+
+def crb_from_frf(J: np.ndarray, S: np.ndarray, N: np.ndarray, dof_total: int) -> np.ndarray:
+    """The Cramer-Rao bound from an experiment's own covariance estimates (module
+    docstring).
+
+    Parameters
+    ----------
+    J : ndarray, shape (F, m, n), complex
+        ``dG/d eta`` of the fitted elements at the estimate.
+    S, N : ndarray, shape (F, m, m), complex
+        Total and noise covariance of the FRF of the fitted elements.
+    dof_total : int
+        Degrees of freedom ``M`` of the total covariance (``R - 1``).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+    """
+    m = J.shape[1]
+    N = 0.5 * (N + np.conj(np.swapaxes(N, 1, 2)))
+    kappa = np.real(np.einsum("fii->f", np.linalg.solve(N, S))) / m
+    Sigma = kappa[:, None, None] * N
+    pm = float(m * dof_total)
+    scale = (pm - 1.0) / pm if pm > 1 else 1.0
+    return crb_from_covariance(J, Sigma, scale)

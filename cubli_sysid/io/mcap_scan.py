@@ -1,0 +1,788 @@
+"""Reading one MCAP file into blocks of message records, every chunk checked.
+
+:func:`scan_file` walks the file's top-level records (:func:`walk_records`), checks the
+data-section CRC before anything is decoded, and decompresses each chunk (whole, or in
+bounded pieces if it is large) with its size and CRC checked. Small chunks are batched: their
+decompressed bytes are joined and walked at once (records never cross a chunk, so the join
+is a valid record sequence; every chunk start is checked to be a record start). A chunk that
+fails any check never gives a value: the file is refused with the chunk's offset, size,
+reason and topics, or, with ``salvage``, the chunk is dropped and reported. A file that
+simply ends early (a recording cut off) gives what was read before the cut, with a warning.
+
+Where the file has a summary whose CRC checks, chunks holding none of the wanted channels
+(by the summary's chunk index) are not decompressed; the message counts read are then
+compared with the summary's statistics, and the file is read again without skipping if they
+differ.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+import struct
+import tempfile
+import zlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cubli_sysid.errors import CubliError
+from cubli_sysid.io.mcap_common import MCAP_MAGIC
+from cubli_sysid.io.mcap_records import (
+    MAX_CHUNK_RECORDS,
+    MAX_RECORDS_PER_BYTE,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_SCHEMA,
+    OP_STATISTICS,
+    PIECE_BYTES,
+    ChannelRecord,
+    ChunkHeader,
+    RecordError,
+    SchemaRecord,
+    Walk,
+    check_plausible,
+    chunk_pieces,
+    decompress_whole,
+    gather,
+    message_fields,
+    parse_channel,
+    parse_chunk,
+    parse_message_index,
+    parse_schema,
+    record_limit,
+    walk_indexed,
+    walk_records,
+)
+
+#: Decompressed bytes of small chunks joined into one block.
+BLOCK_BYTES = 32 << 20
+#: Chunks of at least this many decompressed bytes are a block of their own.
+ALONE_BYTES = 1 << 20
+#: Average chunk size from which the records are found through the message indexes.
+INDEXED_WALK_BYTES = 16 << 10
+#: Top-level (unchunked) messages per block.
+RUN_MESSAGES = 1 << 20
+
+
+class HeaderCut(CubliError):
+    """The file is empty or ends inside its magic or header record."""
+
+
+@dataclass
+class RefusedChunk:
+    """A chunk that failed a check: where, how big (compressed), why, what it held."""
+
+    offset: int
+    size: int
+    reason: str
+    topics: tuple[str, ...] = ()
+    messages: int | None = None
+
+    def as_dict(self) -> dict:
+        """JSON-friendly form."""
+        return {"offset": self.offset, "bytes": self.size, "reason": self.reason,
+                "topics": list(self.topics), "messages": self.messages}
+
+    def describe(self) -> str:
+        """One-line description."""
+        what = ", ".join(self.topics) if self.topics else "topics unknown"
+        lost = "" if self.messages is None else f", {self.messages} message(s)"
+        return f"chunk at byte {self.offset} ({self.size} bytes; {what}{lost}): {self.reason}"
+
+
+@dataclass
+class FileReport:
+    """What reading one MCAP file met.
+
+    ``reader`` is ``"fast"`` (every wanted message decoded by the vectorised decoders),
+    ``"stock"`` (by the stock per-message decoders) or ``"fast+stock"``. ``chunks_read``
+    counts chunks decompressed and checked, ``chunks_skipped`` those the summary showed to
+    hold no wanted channel, ``refused`` the chunks that failed a check.
+    """
+
+    file: str
+    size: int
+    reader: str = ""
+    source: str = "scan"
+    chunks: int = 0
+    chunks_read: int = 0
+    chunks_skipped: int = 0
+    crc_checked: int = 0
+    data_crc: str = "absent"
+    refused: list[RefusedChunk] = field(default_factory=list)
+    dropped_messages: int = 0
+    messages: int = 0
+    fast_messages: int = 0
+    stock_messages: int = 0
+    complete: bool = False
+    stopped_at: int | None = None
+    error: str = ""
+    orphans: int = 0
+    bad_times: int = 0
+    channels: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        """JSON-friendly form (the per-file facts of ``inspect --json``/``estimate --json``)."""
+        return {"file": self.file, "bytes": self.size, "reader": self.reader or "none",
+                "source": self.source, "chunks": self.chunks, "chunks_read": self.chunks_read,
+                "chunks_skipped": self.chunks_skipped, "chunk_crcs_checked": self.crc_checked,
+                "data_crc": self.data_crc,
+                "chunks_refused": [c.as_dict() for c in self.refused],
+                "messages": self.messages, "fast_messages": self.fast_messages,
+                "stock_messages": self.stock_messages, "complete": self.complete,
+                "stopped_at": self.stopped_at, "notes": list(self.notes)}
+
+    def problems(self) -> str | None:
+        """One-line warning text if anything was lost, else None."""
+        parts = []
+        if not self.complete:
+            at = self.stopped_at if self.stopped_at is not None else self.size
+            parts.append(
+                f"truncated or corrupt at byte {at} of {self.size} "
+                f"({100.0 * at / max(self.size, 1):.1f} % read; {self.error})")
+        for c in self.refused:
+            parts.append(f"{c.describe()}; dropped")
+        if self.dropped_messages:
+            parts.append(f"{self.dropped_messages} message(s) not covered by a CRC of their "
+                         "own dropped")
+        if self.orphans:
+            parts.append(f"{self.orphans} message(s) on undefined channels skipped")
+        if self.bad_times:
+            parts.append(f"{self.bad_times} message(s) with an impossible log time skipped")
+        if not parts:
+            return None
+        return (f"{self.file}: MCAP {'; '.join(parts)}; salvaged {self.messages} message(s), "
+                "the rest is lost")
+
+
+@dataclass
+class Block:
+    """Message records of wanted channels inside one buffer (file order).
+
+    ``buf`` is a uint8 array (decompressed chunks joined, or the mapped file); ``fields``
+    holds per message ``channel``, ``log_time``, payload ``start`` and ``end`` (arrays).
+    """
+
+    buf: np.ndarray
+    fields: dict
+    schemas: dict[int, SchemaRecord]
+    channels: dict[int, ChannelRecord]
+
+
+class _Retry(Exception):
+    """The summary's chunk index did not hold up: read again without skipping."""
+
+
+# --------------------------------------------------------------------------- the file
+
+
+@contextlib.contextmanager
+def mapped(path: Path, compression: str = ""):  # noqa: ANN201 - context of uint8 array
+    """The file's bytes as a read-only uint8 array (memory-mapped). ``compression="zstd"``
+    (rosbag2 file-mode compression, ``.mcap.zstd``) decompresses it to a temporary file
+    first."""
+    with contextlib.ExitStack() as stack:
+        try:
+            fh = stack.enter_context(open(path, "rb"))
+        except OSError as exc:
+            raise CubliError(f"{path}: cannot open ({exc.strerror})") from None
+        if compression == "zstd":
+            fh = stack.enter_context(_zstd_file(path, fh))
+        size = os.fstat(fh.fileno()).st_size
+        if size == 0:
+            yield np.empty(0, np.uint8)
+            return
+        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            yield np.frombuffer(mm, dtype=np.uint8)
+        finally:
+            with contextlib.suppress(BufferError):
+                mm.close()
+
+
+@contextlib.contextmanager
+def _zstd_file(path: Path, fh):  # noqa: ANN001, ANN202
+    import zstandard
+
+    what = f"{path}: a zstd-compressed rosbag2 file (file-mode compression)"
+    with tempfile.TemporaryFile(prefix="cubli-") as tmp:
+        dctx = zstandard.ZstdDecompressor()
+        dobj, fed = dctx.decompressobj(), False
+        try:
+            while piece := fh.read(1 << 20):
+                fed = True
+                while piece:
+                    tmp.write(dobj.decompress(piece))
+                    piece = dobj.unused_data if dobj.eof else b""
+                    if piece:  # a next frame
+                        dobj = dctx.decompressobj()
+        except zstandard.ZstdError as exc:
+            raise CubliError(f"{what} that does not decompress ({exc})") from None
+        if fed and not dobj.eof:
+            raise CubliError(f"{what} whose zstd stream is cut: the file is incomplete")
+        tmp.flush()
+        yield tmp
+
+
+def check_header(name: str, buf: np.ndarray) -> None:
+    """Refuse a file without the magic bytes and a complete header record."""
+    size = buf.size
+    if size == 0:
+        raise HeaderCut(f"{name}: empty file (not an MCAP file)")
+    head = bytes(buf[:8])
+    if head != MCAP_MAGIC:
+        if size < 8 and MCAP_MAGIC.startswith(head):
+            raise HeaderCut(f"{name}: cut inside its magic bytes ({size} bytes)")
+        raise CubliError(f"{name}: not an MCAP file (no MCAP magic bytes)")
+    if size < 17:
+        raise HeaderCut(f"{name}: cut in its header ({size} bytes)")
+    op, ln = struct.unpack_from("<BQ", memoryview(buf), 8)
+    if op == OP_HEADER and ln > size - 17:
+        raise HeaderCut(f"{name}: cut in its header record ({size} bytes)")
+
+
+def summary_info(buf: np.ndarray, chunks: bool = True) -> dict | None:
+    """The summary section of a complete file: ``schemas``, ``channels`` (records),
+    ``chunks`` (chunk offset -> {channel id: message index offset}), ``counts``
+    (statistics: messages per channel) and ``crc`` (``"ok"`` or ``"absent"``); None if the
+    file has no usable summary (no footer, no statistics or chunk index, a summary CRC
+    that fails, or a malformed record in it)."""
+    mv = memoryview(buf)
+    fpos = buf.size - 8 - 29
+    if fpos < 8 or buf[fpos] != OP_FOOTER or bytes(buf[-8:]) != MCAP_MAGIC:
+        return None
+    s_start, _so, crc = struct.unpack_from("<QQI", mv, fpos + 9)
+    if s_start < 8 or s_start > fpos:
+        return None
+    if crc != 0 and zlib.crc32(mv[s_start:fpos + 9 + 16]) != crc:
+        return None
+    w = walk_records(buf, s_start, fpos, limit=1 << 40)
+    if w.error or w.stop != fpos:
+        return None
+    out: dict = {"schemas": {}, "channels": {}, "chunks": {}, "counts": None,
+                 "crc": "ok" if crc else "absent", "summary_start": int(s_start)}
+    if chunks:
+        got = _chunk_indexes(buf, w)
+        if got is None:
+            return None
+        out["chunks"] = got
+    try:
+        for j in np.flatnonzero(w.op != OP_CHUNK_INDEX).tolist():
+            op, pos, ln = int(w.op[j]), int(w.pos[j]), int(w.length[j])
+            if op == OP_STATISTICS and ln >= 46:
+                out["counts"] = dict(_u16_map(mv, pos + 9 + 42, pos + 9 + ln))
+            elif op == OP_SCHEMA:
+                sc = parse_schema(mv, pos, ln)
+                out["schemas"][sc.id] = sc
+            elif op == OP_CHANNEL:
+                ch = parse_channel(mv, pos, ln)
+                out["channels"][ch.id] = ch
+    except RecordError:
+        return None
+    if out["counts"] is None or (chunks and not out["chunks"]
+                                 and sum(out["counts"].values())):
+        return None
+    return out
+
+
+def _chunk_indexes(buf: np.ndarray, w) -> dict | None:  # noqa: ANN001 - a Walk
+    """Chunk offset -> {channel id: message index offset} of every ChunkIndex record of
+    the summary walk ``w``, read vectorised (None if one is malformed)."""
+    sel = np.flatnonzero(w.op == OP_CHUNK_INDEX)
+    if not sel.size:
+        return {}
+    pos, ln = w.pos[sel], w.length[sel]
+    if np.any(ln < 36):
+        return None
+    off = gather(buf, pos + 9 + 16, "<u8").astype(np.int64)
+    mlen = gather(buf, pos + 9 + 32, "<u4").astype(np.int64)
+    if np.any(mlen % 10) or np.any(36 + mlen > ln):
+        return None
+    cnt = mlen // 10
+    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    at = np.repeat(pos + 9 + 36, cnt) + 10 * (np.arange(int(cnt.sum())) - first)
+    cids = gather(buf, at, "<u2").tolist()
+    mis = gather(buf, at + 2, "<u8").tolist()
+    out: dict[int, dict[int, int]] = {}
+    k = 0
+    for o, c in zip(off.tolist(), cnt.tolist(), strict=True):
+        out[o] = dict(zip(cids[k:k + c], mis[k:k + c], strict=True))
+        k += c
+    return out
+
+
+def _guided_top_walk(buf: np.ndarray, info: dict | None):  # noqa: ANN202 - Walk or None
+    """The records of the data section (header to the summary), guided by the offsets of
+    the chunks and message indexes the summary lists (:func:`walk_indexed`); None
+    without a usable summary. The footer is appended (the summary was checked)."""
+    if info is None or not info["chunks"]:
+        return None
+    offs = [np.fromiter(info["chunks"], np.int64, len(info["chunks"]))]
+    offs += [np.fromiter(m.values(), np.int64, len(m)) for m in info["chunks"].values() if m]
+    w = walk_indexed(buf, 8, info["summary_start"], np.concatenate(offs), 1 << 62)
+    if w is None:
+        return None
+    fpos = buf.size - 8 - 29
+    return Walk(np.append(w.pos, fpos), np.append(w.op, np.uint8(OP_FOOTER)),
+                np.append(w.length, 20), fpos + 29, "")
+
+
+def _summary_index(info: dict | None, want: Callable[[ChannelRecord], bool]) -> dict | None:
+    """Chunk offset -> channel ids, with the statistics' counts, from a summary whose CRC
+    checks, if some of its channels are not wanted (None otherwise: then no chunk is
+    skipped)."""
+    if info is None or info["crc"] != "ok" or not info["channels"] or not info["chunks"] \
+            or all(want(ch) for ch in info["channels"].values()):
+        return None
+    return {"chunks": {o: set(m) for o, m in info["chunks"].items()},
+            "counts": info["counts"], "schemas": info["schemas"],
+            "channels": info["channels"]}
+
+
+def _u16_map(mv: memoryview, at: int, end: int) -> list[tuple[int, int]]:
+    """A map<uint16, uint64> (uint32 byte length, then 10-byte entries)."""
+    if at + 4 > end:
+        raise RecordError("map length cut")
+    (n,) = struct.unpack_from("<I", mv, at)
+    if n % 10 or n > end - at - 4:
+        raise RecordError("bad map")
+    return [struct.unpack_from("<HQ", mv, at + 4 + 10 * i) for i in range(n // 10)]
+
+
+# --------------------------------------------------------------------------- scanning
+
+
+def scan_file(name: str, buf: np.ndarray, want: Callable[[ChannelRecord], bool],
+              salvage: bool, report: FileReport, consume: Callable[[Block], None],
+              reset: Callable[[], None] | None = None) -> None:
+    """Walk one mapped MCAP file, handing every block of wanted messages to ``consume``.
+
+    ``want(channel)`` says whether a channel's messages are needed. Raises CubliError for
+    damage that would cost wanted values (unless ``salvage``), and for a file that is not
+    MCAP; ``report`` is filled in. ``reset`` (if given) is called before a second pass.
+    """
+    check_header(name, buf)
+    info = summary_info(buf)
+    index = _summary_index(info, want) if reset is not None else None
+    top = _guided_top_walk(buf, info)
+    if top is None:
+        top = walk_records(buf, 8, buf.size, limit=1 << 62, stop_at_footer=True)
+    try:
+        _scan(name, buf, top, want, salvage, report, consume, index)
+    except _Retry:
+        reset()
+        fresh = FileReport(report.file, report.size)
+        report.__dict__.update(fresh.__dict__)
+        report.notes.append("summary chunk index disagreed with the statistics: read whole")
+        _scan(name, buf, top, want, salvage, report, consume, None)
+
+
+class _State:
+    """Schemas and channels met so far, and the wanted channel ids."""
+
+    def __init__(self, want: Callable[[ChannelRecord], bool], report: FileReport) -> None:
+        self.schemas: dict[int, SchemaRecord] = {}
+        self.channels: dict[int, ChannelRecord] = {}
+        self.wanted: set[int] = set()
+        self.want, self.report = want, report
+        self.seen: dict[int, int] = {}
+
+    def record(self, mv: memoryview, op: int, pos: int, length: int) -> None:
+        if op == OP_SCHEMA:
+            sc = parse_schema(mv, pos, length)
+            self.schemas[sc.id] = sc
+        elif op == OP_CHANNEL:
+            ch = parse_channel(mv, pos, length)
+            self.channels[ch.id] = ch
+            if self.want(ch):
+                self.wanted.add(ch.id)
+            else:
+                self.wanted.discard(ch.id)
+            sc = self.schemas.get(ch.schema_id)
+            self.report.channels.setdefault(
+                ch.topic, (sc.name if sc else "", ch.message_encoding,
+                           sc.encoding if sc else ""))
+
+    def preset(self, schemas: dict, channels: dict) -> None:
+        """Start from known schemas and channels (a summary's)."""
+        self.schemas.update(schemas)
+        for ch in channels.values():
+            self.channels[ch.id] = ch
+            if self.want(ch):
+                self.wanted.add(ch.id)
+
+    def topics(self, ids: Iterator[int]) -> tuple[str, ...]:
+        return tuple(sorted({self.channels[i].topic for i in ids if i in self.channels}))
+
+
+def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
+          report: FileReport, consume, index: dict | None) -> None:
+    mv = memoryview(buf)
+    footer = top.op.size and top.op[-1] == OP_FOOTER
+    report.complete = bool(footer)
+    if not footer:
+        report.stopped_at, report.error = top.stop, top.error or "no footer"
+    st = _State(want, report)
+    if index is not None:  # the summary's channels: which chunks may be skipped is known
+        st.preset(index["schemas"], index["channels"])
+    vouched_only = _check_data_crc(name, buf, top, salvage, report)
+    chunks = _Chunks(name, mv, st, salvage, report, consume, top, index)
+    for k, run_end in _events(top):
+        if run_end:  # top-level messages k .. run_end - 1
+            chunks.flush()
+            _top_messages(buf, top, k, run_end, st, report, consume, vouched_only)
+            continue
+        op, pos, ln = int(top.op[k]), int(top.pos[k]), int(top.length[k])
+        if op == OP_CHUNK:
+            chunks.add(k, pos, ln, vouched_only)
+        elif op in (OP_SCHEMA, OP_CHANNEL):
+            try:
+                st.record(mv, op, pos, ln)
+            except RecordError as exc:
+                report.notes.append(f"record at byte {pos} unreadable ({exc})")
+    chunks.flush()
+    if index is not None and report.chunks_skipped:
+        for cid in st.wanted:
+            if index["counts"].get(cid, -1) != st.seen.get(cid, 0):
+                raise _Retry
+
+
+def _events(top) -> list[tuple[int, int]]:  # noqa: ANN001 - a Walk
+    """In file order: ``(k, 0)`` for every chunk, schema and channel record of the top
+    walk, ``(k, end)`` for every run of top-level messages ``k .. end - 1`` (the message
+    index and other records need no visit)."""
+    op = top.op
+    recs = np.flatnonzero((op == OP_CHUNK) | (op == OP_SCHEMA) | (op == OP_CHANNEL))
+    msgs = np.flatnonzero(op == OP_MESSAGE)
+    events = [(k, 0) for k in recs.tolist()]
+    if msgs.size:
+        cut = np.flatnonzero(np.diff(msgs) != 1)
+        firsts = msgs[np.concatenate([[0], cut + 1])].tolist()
+        lasts = (msgs[np.concatenate([cut, [msgs.size - 1]])] + 1).tolist()
+        events += list(zip(firsts, lasts, strict=True))
+    return sorted(events)
+
+
+def _check_data_crc(name: str, buf: np.ndarray, top, salvage: bool,  # noqa: ANN001
+                    report: FileReport) -> bool:
+    """Check the data-section CRC (before any value is read). Returns True if only chunks
+    with a CRC of their own may be used (salvage after a mismatch)."""
+    ends = np.flatnonzero(top.op == OP_DATA_END)
+    if not ends.size:
+        report.data_crc = "absent" if report.complete else "not reached"
+        return False
+    pos = int(top.pos[ends[0]])
+    if int(top.length[ends[0]]) < 4:
+        return False
+    (crc,) = struct.unpack_from("<I", memoryview(buf), pos + 9)
+    if crc == 0:
+        report.data_crc = "absent"
+        return False
+    got = zlib.crc32(memoryview(buf)[:pos])
+    if got == crc:
+        report.data_crc = "ok"
+        return False
+    report.data_crc = "mismatch"
+    if not salvage:
+        raise CubliError(
+            f"{name}: data-section CRC mismatch (stored {crc:#010x}, computed {got:#010x}): "
+            "the file is damaged; --salvage keeps only the chunks whose own CRC checks")
+    return True
+
+
+def _top_messages(buf: np.ndarray, top, a: int, b: int, st: _State,  # noqa: ANN001
+                  report: FileReport, consume, vouched_only: bool) -> None:
+    """Top-level (unchunked) message records ``a..b`` of the top walk, in blocks."""
+    if vouched_only:
+        report.dropped_messages += b - a
+        return
+    for lo in range(a, b, RUN_MESSAGES):
+        hi = min(b, lo + RUN_MESSAGES)
+        _emit(buf, top.pos[lo:hi], top.length[lo:hi], st, report, consume)
+
+
+def _emit(buf: np.ndarray, pos: np.ndarray, length: np.ndarray, st: _State,
+          report: FileReport, consume) -> None:  # noqa: ANN001
+    """Hand the wanted ones of message records ``pos`` to ``consume``."""
+    f = message_fields(buf, pos, length)
+    ok = f["valid"]
+    known = id_table(st.channels)[f["channel"]]
+    report.orphans += int(np.count_nonzero(ok & ~known))
+    late = f["log_time"] >= np.uint64(1 << 63)
+    report.bad_times += int(np.count_nonzero(ok & known & late))
+    good = ok & known & ~late
+    report.messages += int(np.count_nonzero(good))
+    sel = good & id_table(st.wanted)[f["channel"]]
+    if not np.any(sel):
+        return
+    fields = {k: v[sel] for k, v in f.items() if k != "valid"}
+    counts = np.bincount(fields["channel"], minlength=1)
+    for cid in np.flatnonzero(counts).tolist():
+        st.seen[cid] = st.seen.get(cid, 0) + int(counts[cid])
+    consume(Block(buf, fields, st.schemas, st.channels))
+
+
+def id_table(ids) -> np.ndarray:  # noqa: ANN001 - any iterable of channel ids
+    """Boolean lookup table over all uint16 channel ids: True for ``ids``."""
+    t = np.zeros(1 << 16, dtype=bool)
+    t[np.fromiter(ids, np.int64)] = True
+    return t
+
+
+# --------------------------------------------------------------------------- chunks
+
+
+class _Chunks:
+    """Chunks of one file: checked, decompressed, batched into blocks."""
+
+    def __init__(self, name: str, mv: memoryview, st: _State, salvage: bool,
+                 report: FileReport, consume, top, index: dict | None) -> None:  # noqa: ANN001
+        self.name, self.mv, self.st, self.salvage = name, mv, st, salvage
+        self.report, self.consume, self.top, self.index = report, consume, top, index
+        self.pending: list[tuple[ChunkHeader, int, bytes]] = []
+        self.bytes = 0
+
+    def add(self, k: int | None, pos: int, ln: int, vouched_only: bool) -> None:
+        """The chunk record number ``k`` of the top walk."""
+        self.report.chunks += 1
+        try:
+            head = parse_chunk(self.mv, pos, ln)
+        except RecordError as exc:
+            self.refuse(k, ChunkHeader(pos, 0, 0, "", pos, ln), str(exc))
+            return
+        if self.index is not None and pos in self.index["chunks"] \
+                and not (self.index["chunks"][pos] & self.st.wanted) \
+                and not self._may_define_channels(pos):
+            self.report.chunks_skipped += 1
+            return
+        if vouched_only and head.crc == 0:
+            self.refuse(k, head, "no CRC of its own, and the data-section CRC failed")
+            return
+        try:
+            check_plausible(head)
+            data = self._decompress(head)
+        except RecordError as exc:
+            self.refuse(k, head, str(exc))
+            return
+        self.report.chunks_read += 1
+        self.report.crc_checked += head.crc != 0
+        if len(data) >= ALONE_BYTES:  # big enough on its own: no copy into a batch
+            self.flush()
+            self.pending.append((head, k, data))
+            self.flush()
+            return
+        self.pending.append((head, k, data))
+        self.bytes += len(data)
+        if self.bytes >= BLOCK_BYTES:
+            self.flush()
+
+    def _may_define_channels(self, pos: int) -> bool:
+        # channels of the summary are all known up front only if every id is defined
+        return bool(self.index["chunks"][pos] - set(self.st.channels))
+
+    def _decompress(self, head: ChunkHeader) -> bytes:
+        data = self.mv[head.data_start:head.data_start + head.data_length]
+        if head.uncompressed_size <= PIECE_BYTES:
+            out = decompress_whole(head, data)
+            if head.crc != 0 and zlib.crc32(out) != head.crc:
+                raise RecordError(f"CRC mismatch (stored {head.crc:#010x}, computed "
+                                  f"{zlib.crc32(out):#010x})")
+            return out
+        return _stream_chunk(head, data, self.st)
+
+    def refuse(self, k: int | None, head: ChunkHeader, reason: str) -> None:
+        """Record a failed chunk; raise unless salvaging or it held no wanted channel."""
+        self.flush()  # the channels defined in the chunks before it, to name its topics
+        ids, count = self._indexed(k)
+        c = RefusedChunk(head.offset, head.data_length, reason, self.st.topics(iter(ids)),
+                         count if ids else None)
+        known = bool(ids) and all(i in self.st.channels for i in ids)
+        harmless = known and not (ids & self.st.wanted)
+        if not self.salvage and not harmless:
+            raise CubliError(
+                f"{self.name}: {c.describe()}; no value is taken from a damaged chunk "
+                "(--salvage drops it and reads the rest)")
+        self.report.refused.append(c)
+
+    def _indexed(self, k: int | None) -> tuple[set[int], int]:
+        """Channel ids and message count of the MessageIndex records after chunk ``k``."""
+        ids: set[int] = set()
+        count = 0
+        if k is None:
+            return ids, count
+        pos = int(self.top.pos[k])
+        if self.index is not None and pos in self.index["chunks"]:
+            ids |= self.index["chunks"][pos]
+        j = k + 1
+        while j < self.top.op.size and self.top.op[j] == OP_MESSAGE_INDEX:
+            with contextlib.suppress(RecordError):
+                cid, n = parse_message_index(self.mv, int(self.top.pos[j]),
+                                             int(self.top.length[j]))
+                ids.add(cid)
+                count += n
+            j += 1
+        return ids, count
+
+    def _walk(self, pending: list, buf: np.ndarray, starts: np.ndarray, limit: int):  # noqa: ANN202
+        """The records of the joined chunks: guided by their message indexes where the
+        chunks are large enough to gain from it (:func:`walk_indexed`), else walked."""
+        if buf.size >= INDEXED_WALK_BYTES * len(pending):
+            offs = self._index_offsets(pending, starts)
+            if offs is not None:
+                w = walk_indexed(buf, 0, buf.size, offs, limit)
+                if w is not None:
+                    return w
+        return walk_records(buf, 0, buf.size, limit=limit)
+
+    def _index_offsets(self, pending: list, starts: np.ndarray) -> np.ndarray | None:
+        """Record offsets (in the joined buffer) the chunks' MessageIndex records list."""
+        parts = []
+        top = self.top
+        for (_head, k, _data), base in zip(pending, starts.tolist(), strict=True):
+            if k is None:
+                return None
+            j, found = k + 1, False
+            while j < top.op.size and top.op[j] == OP_MESSAGE_INDEX:
+                pos, ln = int(top.pos[j]), int(top.length[j])
+                (nbytes,) = struct.unpack_from("<I", self.mv, pos + 11) if ln >= 6 else (1,)
+                if nbytes % 16 == 0 and nbytes <= ln - 6:
+                    pairs = np.frombuffer(self.mv, "<u8", nbytes // 8, pos + 15)
+                    parts.append((pairs[1::2] & np.uint64((1 << 62) - 1)).astype(np.int64)
+                                 + base)
+                    found = True
+                j += 1
+            if not found:
+                return None
+        return np.concatenate(parts) if parts else None
+
+    def flush(self) -> None:
+        """Walk the pending chunks at once and hand their wanted messages on."""
+        if not self.pending:
+            return
+        pending, self.pending, self.bytes = self.pending, [], 0
+        joined = pending[0][2] if len(pending) == 1 else b"".join(p[2] for p in pending)
+        buf = np.frombuffer(joined, dtype=np.uint8)
+        starts = np.cumsum([0] + [len(p[2]) for p in pending[:-1]])
+        limits = np.array([record_limit(p[0]) for p in pending])
+        w = self._walk(pending, buf, starts, int(limits.sum()))
+        per = np.bincount(np.searchsorted(starts, w.pos, side="right") - 1,
+                          minlength=len(pending))
+        at = np.minimum(np.searchsorted(w.pos, starts), max(w.pos.size - 1, 0))
+        aligned = w.pos.size > 0 and bool(np.all(w.pos[at] == starts))
+        if w.error or not aligned or np.any(per > limits):
+            if len(pending) == 1:
+                reason = (_too_many(pending[0][0], int(limits[0])) if per[0] > limits[0] else
+                          f"its records do not fill it ({w.error or 'misaligned'})")
+                self.report.chunks_read -= 1
+                self.refuse(pending[0][1], pending[0][0], reason)
+                return
+            for p in pending:  # find the bad one(s)
+                self.pending = [p]
+                self.flush()
+            return
+        mv = memoryview(buf)
+        for j in np.flatnonzero((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)).tolist():
+            try:
+                self.st.record(mv, int(w.op[j]), int(w.pos[j]), int(w.length[j]))
+            except RecordError as exc:
+                self.report.notes.append(f"record in a chunk unreadable ({exc})")
+        m = w.op == OP_MESSAGE
+        _emit(buf, w.pos[m], w.length[m], self.st, self.report, self.consume)
+
+
+def _stream_chunk(head: ChunkHeader, data: memoryview, st: _State) -> bytes:
+    """A large chunk decompressed piece by piece; only its schema, channel and wanted (or
+    not yet defined) message records are kept. Returns them joined (a valid record
+    sequence); the CRC covers every decompressed byte."""
+    crc, carry, skip, nrec = 0, b"", 0, 0
+    limit = record_limit(head)
+    kept: list[bytes] = []
+    for piece in chunk_pieces(head, data):
+        crc = zlib.crc32(piece, crc)
+        if skip:
+            drop = min(skip, len(piece))
+            piece, skip = piece[drop:], skip - drop
+        if not piece:
+            continue
+        joined = carry + piece if carry else piece
+        arr = np.frombuffer(joined, dtype=np.uint8)
+        w = walk_records(arr, 0, arr.size, limit=limit - nrec)
+        nrec += w.pos.size
+        if nrec > limit:
+            raise RecordError(_too_many(head, limit))
+        kept.append(_kept_records(arr, w, st))
+        carry, skip = _carry(joined, w.stop, st)
+    if carry or skip:
+        raise RecordError("its records do not fill it (the last one is cut)")
+    if head.crc != 0 and crc != head.crc:
+        raise RecordError(f"CRC mismatch (stored {head.crc:#010x}, computed {crc:#010x})")
+    return b"".join(kept)
+
+
+def _kept_records(arr: np.ndarray, w, st: _State) -> bytes:  # noqa: ANN001
+    """Schema and channel records (parsed on the way) and the messages not known to be
+    unwanted, as one byte string."""
+    mv = memoryview(arr)
+    for j in np.flatnonzero((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)).tolist():
+        with contextlib.suppress(RecordError):
+            st.record(mv, int(w.op[j]), int(w.pos[j]), int(w.length[j]))
+    msg = (w.op == OP_MESSAGE) & (w.length >= 2)
+    cid = np.where(msg, gather(arr, np.where(msg, w.pos + 9, 0), "<u2"), 0)
+    unwanted = msg & id_table(st.channels)[cid] & ~id_table(st.wanted)[cid]
+    keep = np.flatnonzero(((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)
+                           | (w.op == OP_MESSAGE)) & ~unwanted)
+    if not keep.size:
+        return b""
+    cut = np.flatnonzero(np.diff(keep) != 1)  # runs of consecutive kept records
+    first = np.concatenate([keep[:1], keep[cut + 1]])
+    last = np.concatenate([keep[cut], keep[-1:]])
+    ends = w.pos[last] + 9 + w.length[last]
+    return b"".join(mv[a:b] for a, b in zip(w.pos[first].tolist(), ends.tolist(),
+                                            strict=True))
+
+
+def _too_many(head: ChunkHeader, limit: int) -> str:
+    if limit < MAX_CHUNK_RECORDS:
+        return (f"more than {limit} records from {head.data_length} compressed bytes (over "
+                f"{MAX_RECORDS_PER_BYTE} a byte: a zip bomb, not a log)")
+    return f"more than {limit} records"
+
+
+def _carry(joined: bytes, stop: int, st: _State) -> tuple[bytes, int]:
+    """What to keep of a record cut by the piece end: its bytes (wanted or unknown), or
+    the count of bytes still to skip (an unwanted message)."""
+    rest = len(joined) - stop
+    if rest >= 11:
+        op, ln = struct.unpack_from("<BQ", joined, stop)
+        (cid,) = struct.unpack_from("<H", joined, stop + 9)
+        if op == OP_MESSAGE and cid in st.channels and cid not in st.wanted:
+            return b"", 9 + ln - rest
+    return joined[stop:], 0
+
+
+def example_chunks(name: str, buf: np.ndarray, offsets: set[int], info: dict,
+                   report: FileReport, consume: Callable[[Block], None]) -> None:
+    """Decompress (checked) only the chunks at ``offsets`` and hand all their messages to
+    ``consume``; ``info`` is the file's :func:`summary_info` (its channels are known)."""
+    mv = memoryview(buf)
+    st = _State(lambda ch: True, report)
+    st.preset(info["schemas"], info["channels"])
+    chunks = _Chunks(name, mv, st, True, report, consume, None, None)
+    for off in sorted(offsets):
+        if off + 9 > buf.size or buf[off] != OP_CHUNK:
+            continue
+        (ln,) = struct.unpack_from("<Q", mv, off + 1)
+        if ln <= buf.size - off - 9:
+            chunks.add(None, off, ln, False)
+    chunks.flush()
