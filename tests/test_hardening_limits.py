@@ -27,11 +27,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import run_cli
 from hostile import (
     MEM_LIMIT,
     _limiter,
     assert_clean,
     assert_refused,
+    limits_in_process,
     run_batch,
 )
 
@@ -62,6 +64,16 @@ def base(tmp_path_factory):
         estimate_logs([d / "exp.h5"], output=d / "frf.h5")
     run_fit(d / "frf.h5", d / "fit.json", n_starts=1)
     return {"dir": d, "design": design, "sim": res}
+
+
+@pytest.fixture
+def cli():
+    """The in-process command-line runner (for the cases that patch a library call),
+    each call under an address-space limit and a timeout."""
+    def limited(*args):
+        with limits_in_process():
+            return run_cli(*args)
+    return limited
 
 
 @pytest.fixture
