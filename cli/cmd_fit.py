@@ -97,7 +97,7 @@ def fit(
         warn(result.cost_note)
     table = Table(title=f"fit of {frf_file.name}: {', '.join(result.outputs)}",
                   box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 0, 0, 1))
-    for col in ("parameter", "value", "std", "CRB std", "rel. std", "unit", "nominal",
+    for col in ("parameter", "value", "std", "CRB", "rel. std", "unit", "nominal",
                 "change"):  # fits 80 columns: only the unit may wrap
         table.add_column(col, justify="left" if col in ("parameter", "unit") else "right",
                          no_wrap=col != "unit")

@@ -52,7 +52,7 @@ def test_fit_cost_sml_by_default_and_paper(cli, experiment, tmp_path):
     assert cli("estimate", path, "-o", frf).code == 0
     r = cli("fit", frf, "-o", tmp_path / "sml.json", "--starts", "1")
     assert r.code == 0, r.stderr
-    assert "CRB std" in r.stdout and "sample maximum likelihood" in r.stdout
+    assert "CRB" in r.stdout and "sample maximum likelihood" in r.stdout
     sml = read_fit_json(tmp_path / "sml.json")
     assert sml["cost_function"]["key"] == "sml" and sml["settings"]["cost"] == "auto"
     assert all(sml["parameters"][n]["crb"] > 0 for n in sml["settings"]["free"])
