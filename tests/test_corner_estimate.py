@@ -217,3 +217,24 @@ def test_noise_free_small_amplitude_frf_is_the_linearised_sampled_data_model():
     plant_only = sampled_model(m3.NOMINAL3D, d.f, d.fs, 0.0)  # tau_c = 0: exact tilt
     assert (np.abs(frf.G[:2] - plant_only[:2]).max(axis=1)
             / np.abs(plant_only[:2]).max(axis=1)).max() > 1.5e-3
+
+
+def test_dead_channel_of_a_corner_log_is_refused_by_name(run, tmp_path, cli):
+    """A constant output (a dead sensor or a wrong channel) is refused, naming the signal,
+    with one line and exit 2, and no FRF file is written."""
+    _, res, paths, _ = run
+    cat = {n: np.concatenate([s[n] for s in res.realizations]) for n in NAMES}
+    cat["omega_h2"] = np.zeros_like(cat["omega_h2"])
+    foreign = tmp_path / "dead.h5"
+    with h5py.File(foreign, "w") as fh:
+        for n in NAMES:
+            fh[f"log/{n}"] = cat[n]
+    cm = tmp_path / "map.toml"
+    cm.write_text("".join(f'[signals.{n}]\ntopic = "/log/{n}"\n' for n in NAMES))
+    with pytest.raises(CubliError, match="signal omega_h2: no response at any excited line"):
+        estimate_logs(foreign, design=paths["design"], channels=cm)
+    out = tmp_path / "frf.h5"
+    r = cli("estimate", foreign, "--design", paths["design"], "--channels", cm, "-o", out)
+    assert r.code == 2 and "omega_h2" in r.stderr and "Traceback" not in r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if "error:" in ln]
+    assert len(errors) == 1 and "omega_h2" in errors[0] and not out.exists()

@@ -233,7 +233,9 @@ def test_no_space_left_while_writing_hdf5(cli, work, monkeypatch):
     monkeypatch.setattr(os, "write", full)
     for args, out in ((("simulate", work / "design.h5", "-o", work / "s.h5"), "s.h5"),
                       (("estimate", work / "exp.h5", "-o", work / "f2.h5"), "f2.h5"),
-                      (("design", "-o", work / "d2.h5"), "d2.h5")):
+                      (("design", "-o", work / "d2.h5"), "d2.h5"),
+                      (("export", work / "frf.h5", "-o", work / "g.mat", "--to", "mat73"),
+                       "g.mat")):
         assert_refused(cli(*args), "cannot write output", out, "No space left on device")
         assert not (work / out).exists()
     assert leftovers(work) == []

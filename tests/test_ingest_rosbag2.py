@@ -142,3 +142,23 @@ def test_files_in_natural_order(tmp_path):
         write_variant(bag / f"bag_{i}.mcap", n=10, seed=i)
     got = read_mcap_signals([bag], MAP)
     assert [r.file for r in got.reports] == ["bag_2.mcap", "bag_10.mcap"]
+
+
+def test_fifo_inside_a_bag_is_refused_without_blocking(tmp_path):
+    """A FIFO among a bag's files (found by name or listed in metadata.yaml) is refused by
+    its type before it is opened (opening it would block)."""
+    import os
+
+    from cubli_sysid.errors import CubliError
+    from cubli_sysid.io.rosbag2 import log_files
+
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    os.mkfifo(bag / "bag_0.mcap")
+    with pytest.raises(CubliError, match=r"bag_0.mcap is a FIFO \(named pipe\), not a regular"):
+        log_files(bag)
+    (bag / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  storage_identifier: mcap\n"
+        "  relative_file_paths: [bag_0.mcap]\n")
+    with pytest.raises(CubliError, match="is a FIFO"):
+        log_files(bag)

@@ -16,6 +16,7 @@ in the group ``/#refs#``, referenced by object references.
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -24,6 +25,7 @@ import numpy as np
 
 from cubli_sysid.errors import CubliError
 from cubli_sysid.frf.data import FRFData
+from cubli_sysid.io.files import write_bytes_durably
 
 #: MAT-file versions :func:`write_mat` writes.
 MAT_VERSIONS = ("5", "7.3")
@@ -143,7 +145,8 @@ def write_mat_v73(path: str | os.PathLike[str], variables: Mapping[str, object])
     import h5py
 
     _check_variables(variables)
-    with h5py.File(path, "w", userblock_size=USERBLOCK, libver="earliest") as fh:
+    buf = io.BytesIO()  # built in memory: a full disk is an OSError, not an HDF5 crash
+    with h5py.File(buf, "w", userblock_size=USERBLOCK, libver="earliest") as fh:
         for name, value in variables.items():
             if isinstance(value, str):
                 _h5_char(fh, name, value)
@@ -151,8 +154,9 @@ def write_mat_v73(path: str | os.PathLike[str], variables: Mapping[str, object])
                 _h5_cell(fh, fh, name, value)
             else:
                 _h5_numeric(fh, name, value)
-    with open(path, "r+b") as fo:
-        fo.write(mat73_header().ljust(USERBLOCK, b"\x00"))
+    data = buf.getbuffer()
+    data[:USERBLOCK] = mat73_header().ljust(USERBLOCK, b"\x00")
+    write_bytes_durably(path, data)
 
 
 def write_mat(path: str | os.PathLike[str], variables: Mapping[str, object],

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cubli_sysid.errors import CubliError
+from cubli_sysid.io.files import refuse_special_file
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 _STORAGE_SUFFIX = {"sqlite3": ".db3"}
@@ -82,6 +83,8 @@ def _bag_files(p: Path) -> list[Path]:
     files = sorted([*p.glob("*.mcap"), *p.glob("*.mcap.zstd")], key=_natural)
     if not files:
         raise CubliError(f"{p}: directory holds no .mcap files (is it a rosbag2 bag?)")
+    for f in files:  # a FIFO or device in the bag would block or never end
+        refuse_special_file(f, "log file")
     return files
 
 
@@ -129,6 +132,7 @@ def _from_metadata(bag: Path, info: dict) -> list[LogFile]:
         if Path(name).is_absolute() or ".." in Path(name).parts:
             raise CubliError(f"{bag}: metadata.yaml names a file outside the bag: {name}")
         last = i == len(rel) - 1 and len(rel) > 1
+        refuse_special_file(f, "log file")  # a FIFO or device would block or never end
         if not f.is_file():
             if last:
                 out.append(LogFile(f, "", "", bag, True))

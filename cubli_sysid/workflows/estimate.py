@@ -65,7 +65,10 @@ def estimate_logs(
     from cubli_sysid.io.corner_ingest import estimate_corner_logs, is_corner_request
 
     if is_corner_request(plist, design, channels):  # multi-input logs (docs/corner.md)
-        frf = estimate_corner_logs(plist, design, channels, outputs, max_dropped)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            frf = estimate_corner_logs(plist, design, channels, outputs, max_dropped)
+            check_signals(frf)  # a dead or overflowing channel, by name
         if output is not None:
             write_frf(output, frf, force=force, inputs=inputs)
         return frf
