@@ -143,21 +143,22 @@ def format_c_header(design: Design, source_name: str = "design.h5") -> str:
         f"#define {up}_PEAK {_c_float(peak)} /* largest |r| [A] */",
         "",
     ]
-    per_line = 6
     for i in range(R):
-        vals = [_c_float(v) for v in r[i]]
-        lines.append(f"/* realization {i}, one period [A] */")
-        lines.append(f"static const float {C_PREFIX}_r{i}[{up}_N] = {{")
-        for j in range(0, N, per_line):
-            lines.append("    " + ", ".join(vals[j:j + per_line]) + ",")
-        lines.append("};")
-        lines.append("")
+        lines += _c_table(f"realization {i}, one period [A]", f"{C_PREFIX}_r{i}", r[i])
     lines.append(f"static const float *const {C_PREFIX}_table[{up}_R] = {{")
     lines.append("    " + ", ".join(f"{C_PREFIX}_r{i}" for i in range(R)) + ",")
     lines.append("};")
     lines.append("")
     lines.append(f"#endif /* {guard} */")
     return "\n".join(lines) + "\n"
+
+
+def _c_table(comment: str, name: str, values: np.ndarray, per_line: int = 6) -> list[str]:
+    """The lines of one ``static const float NAME[<PREFIX>_N]`` table with its comment."""
+    vals = [_c_float(v) for v in values]
+    out = [f"/* {comment} */", f"static const float {name}[{C_PREFIX.upper()}_N] = {{"]
+    out += ["    " + ", ".join(vals[j:j + per_line]) + "," for j in range(0, len(vals), per_line)]
+    return [*out, "};", ""]
 
 
 def write_design_files(
@@ -192,7 +193,22 @@ def write_design_files(
     from cubli_sysid.io.hdf5 import write_design
 
     out = Path(output)
-    exports = export_paths(out, export, design.realizations)
+
+    def write_export(fmt: str, i: int, t: Path) -> None:
+        if fmt == "csv":
+            write_realization_csv(t, design, i)
+        else:
+            t.write_text(format_c_header(design, out.name), encoding="ascii")
+
+    return _write_all(out, export_paths(out, export, design.realizations),
+                      lambda t: write_design(t, design, force=True), write_export,
+                      force, inputs)
+
+
+def _write_all(out: Path, exports: dict[str, list[Path]], write_main, write_export,  # noqa: ANN001
+               force: bool, inputs) -> list[Path]:  # noqa: ANN001
+    """Check every output path, then write ``out`` and the exports, each atomically and
+    renamed only once all are complete (``write_export(fmt, index, temporary_path)``)."""
     targets = [out] + [p for ps in exports.values() for p in ps]
     seen: set[str] = set()
     for p in targets:
@@ -202,15 +218,11 @@ def write_design_files(
         seen.add(key)
         check_output_path(p, force=force, inputs=inputs)
     with contextlib.ExitStack() as stack:
-        tmp = stack.enter_context(atomic_output(out, force=force, inputs=inputs))
-        write_design(tmp, design, force=True)
+        write_main(stack.enter_context(atomic_output(out, force=force, inputs=inputs)))
         for fmt, paths in exports.items():
             for i, p in enumerate(paths):
-                t = stack.enter_context(atomic_output(p, force=force, inputs=inputs))
-                if fmt == "csv":
-                    write_realization_csv(t, design, i)
-                else:
-                    t.write_text(format_c_header(design, out.name), encoding="ascii")
+                write_export(fmt, i, stack.enter_context(
+                    atomic_output(p, force=force, inputs=inputs)))
     return targets
 
 
@@ -283,18 +295,11 @@ def format_c_header_orthogonal(design: OrthogonalDesign, source_name: str = "des
         f"#define {up}_PEAK {_c_float(float(np.max(np.abs(r))))} /* largest |r| [A] */",
         "",
     ]
-    per_line = 6
     for a in range(R):
         for e in range(E):
             for i in range(nu):
-                vals = [_c_float(v) for v in r[a, e, i]]
-                lines.append(f"/* realization {a}, experiment {e}, input {i + 1}: one period "
-                             "[A] */")
-                lines.append(f"static const float {C_PREFIX}_r{a}_e{e}_w{i + 1}[{up}_N] = {{")
-                for j in range(0, N, per_line):
-                    lines.append("    " + ", ".join(vals[j:j + per_line]) + ",")
-                lines.append("};")
-                lines.append("")
+                lines += _c_table(f"realization {a}, experiment {e}, input {i + 1}: one "
+                                  "period [A]", f"{C_PREFIX}_r{a}_e{e}_w{i + 1}", r[a, e, i])
     lines.append(f"static const float *const {C_PREFIX}_table[{up}_R][{up}_E][{up}_NU] = {{")
     for a in range(R):
         rows = ", ".join("{" + ", ".join(f"{C_PREFIX}_r{a}_e{e}_w{i + 1}" for i in range(nu))
@@ -327,23 +332,13 @@ def write_orthogonal_design_files(
 
     out = Path(output)
     E = design.experiments
-    exports = export_paths_orthogonal(out, export, design.realizations, E)
-    targets = [out] + [p for ps in exports.values() for p in ps]
-    seen: set[str] = set()
-    for p in targets:
-        key = os.path.abspath(p)
-        if key in seen:
-            raise CubliError(f"-o {out}: the export {p} would overwrite the design file")
-        seen.add(key)
-        check_output_path(p, force=force, inputs=inputs)
-    with contextlib.ExitStack() as stack:
-        tmp = stack.enter_context(atomic_output(out, force=force, inputs=inputs))
-        write_design3d(tmp, design, force=True)
-        for fmt, paths in exports.items():
-            for j, p in enumerate(paths):
-                t = stack.enter_context(atomic_output(p, force=force, inputs=inputs))
-                if fmt == "csv":
-                    write_experiment_csv(t, design, j // E, j % E)
-                else:
-                    t.write_text(format_c_header_orthogonal(design, out.name), encoding="ascii")
-    return targets
+
+    def write_export(fmt: str, j: int, t: Path) -> None:
+        if fmt == "csv":
+            write_experiment_csv(t, design, j // E, j % E)
+        else:
+            t.write_text(format_c_header_orthogonal(design, out.name), encoding="ascii")
+
+    return _write_all(out, export_paths_orthogonal(out, export, design.realizations, E),
+                      lambda t: write_design3d(t, design, force=True), write_export,
+                      force, inputs)
