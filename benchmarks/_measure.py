@@ -62,3 +62,45 @@ def machine() -> dict:
 
     return {"cpus": os.cpu_count(), "python": platform.python_version(),
             "machine": platform.machine(), "load_avg_1min": round(os.getloadavg()[0], 2)}
+
+
+def run_processes(commands: dict[str, list[str]], repeat: int = 5, env: dict | None = None,
+                  cwd: str | None = None) -> dict:
+    """Whole processes, measured side by side: the commands of ``commands`` run in turn
+    (``repeat`` rounds, so each sees the same machine load), each timed from ``fork`` to
+    exit with its peak resident memory (``ru_maxrss`` of ``wait4``, the child's own).
+
+    Returns ``{name: {"wall_s": median, "wall_min_s", "wall_max_s", "cpu_s": median
+    (user + system of the process, less sensitive to the machine's load than the wall
+    time), "peak_rss_mib": median, "runs": repeat}}``; a command that fails raises
+    RuntimeError with its stderr.
+    """
+    import statistics
+    import tempfile
+    import time
+
+    runs: dict[str, list[tuple[float, float, float]]] = {k: [] for k in commands}
+    for _ in range(repeat):
+        for name, cmd in commands.items():
+            with tempfile.TemporaryFile() as errf:
+                t0 = time.perf_counter()
+                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=errf,
+                                        env=env or ENV, cwd=cwd)
+                _pid, status, usage = os.wait4(proc.pid, 0)
+                wall = time.perf_counter() - t0
+                proc.returncode = os.waitstatus_to_exitcode(status)
+                if proc.returncode != 0:
+                    errf.seek(0)
+                    raise RuntimeError(f"{name}: exit {proc.returncode}: "
+                                       f"{errf.read().decode(errors='replace')[-2000:]}")
+            runs[name].append((wall, usage.ru_maxrss / 1024,
+                               usage.ru_utime + usage.ru_stime))
+    out = {}
+    for name, rs in runs.items():
+        walls = [w for w, _, _ in rs]
+        out[name] = {"wall_s": round(statistics.median(walls), 4),
+                     "wall_min_s": round(min(walls), 4), "wall_max_s": round(max(walls), 4),
+                     "cpu_s": round(statistics.median(c for _, _, c in rs), 4),
+                     "peak_rss_mib": round(statistics.median(m for _, m, _ in rs), 1),
+                     "runs": repeat}
+    return out

@@ -9,14 +9,22 @@ periods, the five signals r, u, theta_h, omega_h, omega_w as float64 in the brie
 experiment layout (about 640 MiB). r is the design's random-phase multisine (100 lines,
 0.05 to 5 Hz); u and the outputs are cheap linear filterings of it plus noise.
 
-- ``project``: :func:`cubli_sysid.workflows.estimate.estimate_logs` on the file (segmentation check,
-  transient check, FRF with noise and total covariances), writing the FRF file.
-- ``baseline``: the same samples read with bare h5py, realization by realization, and each
-  signal transformed with ``numpy.fft.rfft`` over its periods (nothing else).
+- ``whole_processes`` (issue 16): ``cubli-sysid estimate LOG -o FRF`` (the default
+  ``--transient lpm``, and ``--transient skip``) and the baseline process (``python -c``:
+  the same samples read with bare h5py, realization by realization, each signal
+  transformed with ``numpy.fft.rfft`` over its periods, nothing else), run in turn
+  ``--processes`` times, medians of wall and CPU time and of peak memory (``ru_maxrss``).
+  Goals: time <= 1.2 x and peak memory <= 1.3 x the baseline process's. A second baseline
+  also transforms each whole record (the FFT the local polynomial method needs), to show
+  how much of the ratio that costs.
+- ``project`` (in-process): :func:`cubli_sysid.workflows.estimate.estimate_logs` on the
+  file (segmentation check, transient check, FRF with noise and total covariances),
+  writing the FRF file; ``baseline``: the bare read + rfft in-process. Each in a fresh
+  process after its imports (best of ``--repeat``); peak memory is the process's
+  ``VmHWM`` minus its resident memory after imports. Target: project time <= 2 x
+  baseline; project peak <= 2 x one realization's signals + the output.
 
-Each runs in a fresh process (best of 3); peak memory is the process's ``ru_maxrss``
-minus its resident memory after imports. Target: project time <= 2 x baseline; project
-peak <= 2 x one realization's signals + the output.
+``--keep DIR`` keeps (and reuses) the log.
 """
 
 from __future__ import annotations
@@ -82,10 +90,69 @@ def make_log(path: Path, R: int, seed: int = 0) -> dict:
             "one_realization_signals_mib": round(len(SIGNALS) * (P + PT) * N * 8 / 2**20, 2)}
 
 
+#: The baseline process: the same samples read with bare h5py, group by group, and each
+#: signal transformed with ``numpy.fft.rfft`` over its periods (nothing else).
+BARE = """
+import sys
+import h5py
+import numpy as np
+acc = 0.0
+with h5py.File(sys.argv[1], "r") as fh:
+    rg = fh["realizations"]
+    for k in rg:
+        for s in {signals!r}:
+            x = rg[k][s][()]
+            X = np.fft.rfft(x.reshape(-1, {N}), axis=-1)
+            acc += float(X[:, 1].real.sum())
+            if {record}:  # the local polynomial method's FFT of the whole record too
+                acc += float(np.fft.rfft(x)[1].real)
+print(acc)
+"""
+
+
+def cli_script() -> str:
+    """The ``cubli-sysid`` console script of this interpreter's environment (not a
+    version-manager shim, whose own start-up would be measured too)."""
+    import shutil
+
+    here = Path(sys.executable).parent / "cubli-sysid"
+    return str(here) if here.exists() else (shutil.which("cubli-sysid") or "cubli-sysid")
+
+
+def whole_processes(log: Path, out: Path, repeat: int) -> dict:
+    """``cubli-sysid estimate`` (default ``--transient lpm``, and ``skip``) against the bare
+    process, whole processes in turn (:func:`_measure.run_processes`), medians."""
+    from _measure import run_processes
+
+    exe = cli_script()
+    cmds = {
+        "project_estimate": [exe, "estimate", str(log), "-o", str(out), "--force"],
+        "project_estimate_skip": [exe, "estimate", str(log), "-o", str(out), "--force",
+                                  "--transient", "skip"],
+        "baseline_read_rfft": [sys.executable, "-c",
+                               BARE.format(signals=SIGNALS, N=N, record=False), str(log)],
+        "baseline_read_rfft_record_rfft": [
+            sys.executable, "-c", BARE.format(signals=SIGNALS, N=N, record=True), str(log)],
+    }
+    res = run_processes(cmds, repeat=repeat)
+    base = res["baseline_read_rfft"]
+    for name in ("project_estimate", "project_estimate_skip"):
+        r = res[name]
+        r["time_ratio_to_baseline"] = round(r["wall_s"] / base["wall_s"], 3)
+        r["cpu_ratio_to_baseline"] = round(r["cpu_s"] / base["cpu_s"], 3)
+        r["memory_ratio_to_baseline"] = round(r["peak_rss_mib"] / base["peak_rss_mib"], 3)
+    lpm = res["project_estimate"]
+    lpm["time_ratio_to_baseline_with_record_fft"] = round(
+        lpm["wall_s"] / res["baseline_read_rfft_record_rfft"]["wall_s"], 3)
+    return res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--realizations", type=int, default=40)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=3, help="in-process runs (best of)")
+    ap.add_argument("--processes", type=int, default=5,
+                    help="rounds of the whole-process runs (medians)")
     ap.add_argument("--keep", type=Path, default=None, help="directory to keep the log in")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="cubli-bench-")) if args.keep is None else args.keep
@@ -93,9 +160,16 @@ def main() -> None:
     try:
         log = tmp / "large.h5"
         w = time.perf_counter()
-        info = make_log(log, args.realizations)
+        if log.exists() and args.keep is not None:
+            info = {"realizations": args.realizations, "reused": True,
+                    "file_mib": round(log.stat().st_size / 2**20, 1),
+                    "one_realization_signals_mib":
+                        round(len(SIGNALS) * (P + PT) * N * 8 / 2**20, 2)}
+        else:
+            info = make_log(log, args.realizations)
         info["write_s"] = round(time.perf_counter() - w, 2)
         out = tmp / "frf.h5"
+        procs = whole_processes(log, tmp / "frf-cli.h5", args.processes)
         project = run_job(
             "import cubli_sysid.io.hdf5\nimport cubli_sysid.io.ingest\n"
             "from cubli_sysid.workflows.estimate import estimate_logs",
@@ -119,9 +193,17 @@ def main() -> None:
             """, repeat=args.repeat)
         frf_mib = round(out.stat().st_size / 2**20, 3)
         limit = 2 * info["one_realization_signals_mib"] + frf_mib
+        lpm, skip = procs["project_estimate"], procs["project_estimate_skip"]
         print(json.dumps({
             "benchmark": "estimate on a large experiment HDF5 log",
             "machine": machine(), "log": info, "frf_file_mib": frf_mib,
+            "whole_processes": procs,
+            "whole_process_goals": {
+                "time_ratio_max": 1.2, "memory_ratio_max": 1.3,
+                "skip_time_ok": skip["time_ratio_to_baseline"] <= 1.2,
+                "skip_memory_ok": skip["memory_ratio_to_baseline"] <= 1.3,
+                "lpm_time_ok": lpm["time_ratio_to_baseline"] <= 1.2,
+                "lpm_memory_ok": lpm["memory_ratio_to_baseline"] <= 1.3},
             "project": project, "baseline_h5py_read_plus_rfft": baseline,
             "time_ratio_project_over_baseline": round(project["wall_s"] / baseline["wall_s"],
                                                       3),

@@ -23,6 +23,14 @@ linear filterings of r.
 Each in a fresh process (best of ``--repeat`` for the fast ones, one run for the slow
 stock ones). Target: read_signals >= 10 x faster than the stock decoder.
 
+``whole_processes`` (issue 16): ``cubli-sysid estimate LOG --design D -o FRF`` against a
+process that decodes every message with the stock ``mcap_ros2`` decoder
+(:data:`STOCK_PROCESS`), run in turn ``--processes`` times (medians of wall and CPU time,
+peak memory); goal >= 40 x. ``estimate_memory``: the estimate's peak of Python
+allocations (tracemalloc; the memory-mapped log is not counted) against the decoded
+signals (five signals of value and stamp); goal <= 2 x. ``--keep DIR`` keeps (and reuses)
+the log.
+
 ``--layouts`` instead writes the same log in every layout of :data:`LAYOUTS` (lz4 and
 uncompressed chunks, unchunked, without indexes or statistics, without summary, 1 KiB and
 256 B chunks, two channels per topic, rosbag2 message- and file-mode zstd, JSON) and reads
@@ -269,12 +277,73 @@ def bench_layouts(log: Path, tmp: Path, repeat: int, only: str = "") -> dict:
     return out
 
 
+#: The stock-decoder process: every message decoded by mcap_ros2's DecoderFactory through
+#: ``iter_decoded_messages``, the five fields picked (what a user would write).
+STOCK_PROCESS = """
+import sys
+import mcap.reader
+from mcap_ros2.decoder import DecoderFactory
+vals = {t: [] for t in TOPICS}
+with open(sys.argv[1], "rb") as fh:
+    rd = mcap.reader.make_reader(fh, decoder_factories=[DecoderFactory()])
+    for _s, ch, msg, dec in rd.iter_decoded_messages(log_time_order=False):
+        st = dec.header.stamp
+        t = st.sec * 1_000_000_000 + st.nanosec
+        if ch.topic == "/cubli/imu":
+            vals[ch.topic].append((t, dec.angular_velocity.x))
+        elif ch.topic == "/cubli/wheel":
+            vals[ch.topic].append((t, dec.velocity[0], dec.effort[0]))
+        elif ch.topic == "/cubli/tilt":
+            vals[ch.topic].append((t, dec.vector.x))
+        else:
+            vals[ch.topic].append((t, dec.effort[0]))
+print({t: len(v) for t, v in vals.items()})
+""".replace("TOPICS", repr(TOPICS))
+
+
+def whole_processes(log: Path, design: Path, out: Path, repeat: int, info: dict) -> dict:
+    """``cubli-sysid estimate`` of the log against the stock-decoder process, whole
+    processes in turn (:func:`_measure.run_processes`), medians; and the in-process peak
+    of the estimate's Python allocations (tracemalloc) against the decoded signals."""
+    from _measure import run_processes
+
+    exe = Path(sys.executable).parent / "cubli-sysid"
+    exe = str(exe) if exe.exists() else (shutil.which("cubli-sysid") or "cubli-sysid")
+    res = run_processes({
+        "project_estimate": [exe, "estimate", str(log), "--design", str(design), "-o",
+                             str(out), "--force"],
+        "stock_decoder": [sys.executable, "-c", STOCK_PROCESS, str(log)],
+    }, repeat=repeat)
+    res["speedup_estimate_over_stock"] = round(
+        res["stock_decoder"]["wall_s"] / res["project_estimate"]["wall_s"], 1)
+    res["cpu_speedup_estimate_over_stock"] = round(
+        res["stock_decoder"]["cpu_s"] / res["project_estimate"]["cpu_s"], 1)
+    mem = run_job("import tracemalloc, warnings\n"
+                  "from cubli_sysid.workflows.estimate import estimate_logs", f"""
+        tracemalloc.start()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            estimate_logs([{str(log)!r}], design={str(design)!r})
+        RESULT = {{"tracemalloc_peak_mib": tracemalloc.get_traced_memory()[1] / 2**20}}
+        """, repeat=1)
+    decoded = 5 * info["samples_per_topic"] * 16 / 2**20  # five signals, value + stamp
+    res["estimate_memory"] = {
+        "decoded_signals_mib": round(decoded, 1),
+        "python_allocations_peak_mib": round(mem["result"]["tracemalloc_peak_mib"], 1),
+        "ratio_to_decoded": round(mem["result"]["tracemalloc_peak_mib"] / decoded, 2),
+        "job_peak_rss_mib": mem["job_peak_mib"],
+        "note": "job_peak_rss counts the memory-mapped log's pages too"}
+    return res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=250_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--keep", type=Path, default=None, help="directory to keep the log in")
     ap.add_argument("--skip-bare", action="store_true", help="skip the bare decoder run")
+    ap.add_argument("--processes", type=int, default=5,
+                    help="rounds of the whole-process runs (medians; 0: skip them)")
     ap.add_argument("--layouts", action="store_true",
                     help="read the log in every layout of LAYOUTS instead (ratio to the "
                          "chunked fast path; goal <= 2)")
@@ -296,7 +365,11 @@ def main() -> None:
     try:
         log = tmp / "large.mcap"
         w = time.perf_counter()
-        info = make_log(log, args.samples)
+        if args.keep is not None and log.exists() and log.with_suffix(".design.h5").exists():
+            info = {"messages": 4 * args.samples, "samples_per_topic": args.samples,
+                    "file_mib": round(log.stat().st_size / 2**20, 1), "reused": True}
+        else:
+            info = make_log(log, args.samples)
         info["write_s"] = round(time.perf_counter() - w, 2)
         design = log.with_suffix(".design.h5")
         imports = ("import cubli_sysid.io.mcap_read as mr\nimport cubli_sysid.io.mcap_fast\n"
@@ -350,6 +423,10 @@ def main() -> None:
             out["baseline_bare_mcap_ros2"] = bare
             out["speedup_vs_bare_decoder"] = round(bare["wall_s"] / fast["wall_s"], 1)
         out["target_speedup"] = 10
+        if args.processes:
+            out["whole_processes"] = whole_processes(log, design, tmp / "frf-cli.h5",
+                                                     args.processes, info)
+            out["whole_process_goal_speedup"] = 40
         print(json.dumps(out, indent=2))
     finally:
         if args.keep is None:

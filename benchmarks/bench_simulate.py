@@ -19,6 +19,18 @@ Run by hand: ``python benchmarks/bench_simulate.py [--seeds 8]``; prints one JSO
   without friction), per output the median SNR ``|G|^2 / var_total`` [dB], the total over
   noise variance averaged over the 10 lowest lines [dB], and the median of
   ``|G - G_model|^2 / var_total`` (estimator: :func:`cubli_sysid.frf.estimator.estimate_frf`).
+- ``corner``: the default corner experiment (``design --inputs 3``: R = 4 x 3 experiments
+  of 1 + 7 periods of 500 samples, 48,000 samples, 960 s; the command's 2 deg initial
+  offset): in-process :func:`simulate_corner` with ``engine="numba"`` against the numpy
+  reference, alternating runs, medians, real-time factors, ratio and the largest
+  difference of every logged and true signal; the first call in a fresh process; the
+  whole process ``cubli-sysid simulate --mode corner`` with ``--engine numba`` and
+  ``--engine numpy``, and the edge command's two engines, alternating, medians;
+  :func:`simulate_corner_batch` of ``--corner-runs`` experiments against one
+  :func:`simulate_corner` (numba) call per experiment.
+
+``--parts`` chooses the sections (default all; ``--parts corner`` takes about 8 minutes,
+most of it the numpy reference).
 """
 
 from __future__ import annotations
@@ -31,6 +43,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -39,6 +52,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
+from cubli_sysid.corner.simulation import CornerSettings, simulate_corner, simulate_corner_batch
 from cubli_sysid.edge.model import frf_sampled, rhs
 from cubli_sysid.edge.params import NOMINAL
 from cubli_sysid.edge.simulation import (
@@ -50,10 +64,11 @@ from cubli_sysid.edge.simulation import (
 )
 from cubli_sysid.excitation.design import design_multisine
 from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.excitation.orthogonal import design_orthogonal
 from cubli_sysid.workflows.simulate import write_sim_result
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import machine, run_job  # noqa: E402
+from _measure import ENV, machine, run_job, run_processes  # noqa: E402
 
 
 def flat_design(R: int, P: int, Pt: int, seed: int = 1) -> Design:
@@ -228,16 +243,142 @@ def _equivalent_viscous(frfs, design) -> dict:
             "median_err2_over_var_total_at_equivalent_C_w": np.round(med, 3).tolist()}
 
 
+FRESH_CORNER = """
+from cubli_sysid.corner.simulation import CornerSettings, simulate_corner
+from cubli_sysid.excitation.orthogonal import design_orthogonal
+d = design_orthogonal(3)
+"""
+
+#: The corner run of ``cubli-sysid simulate --mode corner DESIGN3`` (its 2 deg offset).
+CORNER_SETTINGS = CornerSettings(initial_offset_deg=(2.0, 0.0))
+
+
+def _corner_diff(ref, got) -> dict:
+    """Largest difference of every logged and true signal, relative to its largest value."""
+    out = {}
+    for group in ("realizations", "truth"):
+        a_segs, b_segs = getattr(ref, group), getattr(got, group)
+        for name in a_segs[0]:
+            a = np.concatenate([s[name] for s in a_segs])
+            b = np.concatenate([s[name] for s in b_segs])
+            scale = np.max(np.abs(a)) or 1.0
+            out[f"{group[:5]}.{name}"] = float(np.max(np.abs(b - a)) / scale)
+    return {"max_rel_diff": max(out.values()), "per_signal": out}
+
+
+def corner(rounds: int, runs: int) -> dict:
+    """The default corner experiment: engines in-process, whole processes, the batch."""
+    design = design_orthogonal(3)
+    n = 3 * design.realizations * design.samples_per_experiment
+    out: dict = {"load_avg_1min_start": round(os.getloadavg()[0], 2), "samples": int(n),
+                 "simulated_s": n / design.fs}
+    # whole processes first, while this process is small (a child's ru_maxrss starts
+    # from its parent's)
+    out["whole_process"] = _corner_processes(rounds)
+    kept: dict = {}
+
+    def run(engine: str) -> None:
+        kept[engine] = simulate_corner(design=design, settings=CORNER_SETTINGS, seed=0,
+                                       engine=engine)
+
+    run("numba")  # warm: compiled code loaded
+    t = alternating({"numba": (lambda: run("numba"), 1), "numpy": (lambda: run("numpy"), 1)},
+                    rounds)
+    for e in ("numba", "numpy"):
+        t[e]["real_time_factor"] = round(n / design.fs / t[e]["wall_s"], 1)
+    out["in_process"] = {
+        "project_numba": t["numba"], "baseline_numpy": t["numpy"],
+        "ratio_wall_numpy_over_numba": round(t["numpy"]["wall_s"] / t["numba"]["wall_s"], 1),
+        "target_wall_s": 2.0, "target_ok": t["numba"]["wall_s"] <= 2.0,
+        "engines_differ": _corner_diff(kept["numpy"], kept["numba"]),
+    }
+    out["first_call_in_fresh_process"] = run_job(
+        FRESH_CORNER, "simulate_corner(design=d, settings=CornerSettings(initial_offset_deg="
+        "(2.0, 0.0)), engine='numba')", repeat=3)["wall_s"]
+    out["batch"] = _corner_batch(runs)
+    out["load_avg_1min_end"] = round(os.getloadavg()[0], 2)
+    return out
+
+
+def _corner_processes(rounds: int) -> dict:
+    """``cubli-sysid simulate`` whole processes, both modes, both engines, alternating."""
+    cmd = [sys.executable, "-m", "cubli_sysid"]
+    with tempfile.TemporaryDirectory() as tmp:
+        d1, d3 = str(Path(tmp) / "d1.h5"), str(Path(tmp) / "d3.h5")
+        for args in (["design", "-o", d1], ["design", "--inputs", "3", "-o", d3]):
+            subprocess.run(cmd + args, check=True, capture_output=True, env=ENV)
+        jobs = {}
+        for mode in ("corner", "edge"):
+            for e in ("numba", "numpy"):
+                where = ["--mode", "corner", d3] if mode == "corner" else [d1]
+                jobs[f"{mode}_{e}"] = cmd + ["simulate", *where, "-o",
+                                             str(Path(tmp) / f"{mode}-{e}.h5"),
+                                             "--engine", e, "--force"]
+        t = run_processes(jobs, repeat=rounds)
+    return {
+        "corner_numba_project": t["corner_numba"], "corner_numpy_baseline": t["corner_numpy"],
+        "corner_ratio_wall_numpy_over_numba": round(t["corner_numpy"]["wall_s"]
+                                                    / t["corner_numba"]["wall_s"], 1),
+        "edge_numba": t["edge_numba"], "edge_numpy": t["edge_numpy"],
+        "edge_ratio_wall_numpy_over_numba": round(t["edge_numpy"]["wall_s"]
+                                                  / t["edge_numba"]["wall_s"], 2),
+    }
+
+
+def _corner_batch(runs: int) -> dict:
+    """:func:`simulate_corner_batch` (new phases per experiment) against one call each."""
+    designs = [design_orthogonal(3, seed=1 + i) for i in range(runs)]
+    seeds = list(range(1000, 1000 + runs))
+    kept: dict = {}
+
+    def loop() -> None:
+        kept["one"] = [simulate_corner(design=d, settings=CORNER_SETTINGS, seed=s,
+                                       engine="numba")
+                       for d, s in zip(designs, seeds, strict=True)]
+
+    def batched() -> None:
+        kept["batch"] = simulate_corner_batch(designs, seeds, settings=CORNER_SETTINGS)
+
+    t = alternating({"batch": (batched, 1), "one": (loop, 1)}, 3)
+    same = all(np.array_equal(a.realizations[j][k], b.realizations[j][k])
+               for a, b in zip(kept["one"], kept["batch"], strict=True)
+               for j in range(len(a.realizations)) for k in a.realizations[j])
+    return {"experiments": runs, "threads": os.cpu_count(),
+            "project_batch_numba": t["batch"],
+            "baseline_one_simulate_corner_numba_per_experiment": t["one"],
+            "ratio_wall": round(t["one"]["wall_s"] / t["batch"]["wall_s"], 2),
+            "experiments_per_s": round(runs / t["batch"]["wall_s"], 2),
+            "bit_identical_to_one_at_a_time": same}
+
+
+PARTS = ("speed", "batch", "integrator", "picture", "corner")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=8, help="seeds of the FRF picture")
     ap.add_argument("--rounds", type=int, default=7, help="alternating runs per figure")
     ap.add_argument("--runs", type=int, default=100, help="experiments of the batch")
     ap.add_argument("--batch-rounds", type=int, default=3, help="alternating batch runs")
+    ap.add_argument("--corner-rounds", type=int, default=5,
+                    help="alternating runs of the corner figures (in-process and processes)")
+    ap.add_argument("--corner-runs", type=int, default=10, help="experiments of the corner batch")
+    ap.add_argument("--parts", default=",".join(PARTS),
+                    help=f"comma-separated sections of {', '.join(PARTS)} (default all)")
     args = ap.parse_args()
-    print(json.dumps({"machine": machine(), "speed": speed(args.rounds),
-                      "batch": batch(args.runs, args.batch_rounds),
-                      "integrator": integrator(), "picture": picture(args.seeds)}, indent=2))
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = set(parts) - set(PARTS)
+    if unknown:
+        ap.error(f"unknown part(s) {', '.join(sorted(unknown))}")
+    jobs = {"speed": lambda: speed(args.rounds),
+            "batch": lambda: batch(args.runs, args.batch_rounds),
+            "integrator": integrator, "picture": lambda: picture(args.seeds),
+            "corner": lambda: corner(args.corner_rounds, args.corner_runs)}
+    result = {"machine": machine()}
+    for part in PARTS:
+        if part in parts:
+            result[part] = jobs[part]()
+    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -8,14 +8,33 @@ import signal
 import sys
 from collections.abc import Iterator
 
-from rich.console import Console
 
-#: Standard output (tables, summaries). Piped or captured output is not cut at 80
-#: columns: it gets 140 unless COLUMNS says otherwise.
-out = Console(highlight=False, width=None if sys.stdout.isatty() or os.environ.get("COLUMNS")
-              else 140)
-#: Standard error (warnings and errors), never wrapped so an error stays on one line.
-err = Console(stderr=True, highlight=False, soft_wrap=True)
+def _console(name: str):  # noqa: ANN202 - a rich Console
+    """The console ``out`` or ``err``, made (and rich imported, ~15 ms) on first use, so
+    that ``--help`` and ``--version`` never load rich."""
+    got = globals().get(name)
+    if got is None:
+        from rich.console import Console
+
+        if name == "out":
+            # Standard output (tables, summaries). Piped or captured output is not cut at
+            # 80 columns: it gets 140 unless COLUMNS says otherwise.
+            got = Console(highlight=False, width=None if sys.stdout.isatty()
+                          or os.environ.get("COLUMNS") else 140)
+        else:
+            # Standard error (warnings and errors), never wrapped: an error stays on one line.
+            got = Console(stderr=True, highlight=False, soft_wrap=True)
+        globals()[name] = got
+    return got
+
+
+def __getattr__(name: str):  # noqa: ANN202
+    """``out`` (standard output) and ``err`` (standard error): rich consoles made on first
+    use (:func:`_console`)."""
+    if name in ("out", "err"):
+        return _console(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 state = {"debug": bool(os.environ.get("CUBLI_SYSID_DEBUG"))}
 
@@ -59,4 +78,4 @@ def terminating_signals() -> Iterator[None]:
 
 def warn(message: str) -> None:
     """Print a one-line warning on stderr."""
-    err.print(f"warning: {message}", markup=False)
+    _console("err").print(f"warning: {message}", markup=False)

@@ -59,10 +59,42 @@ def design(
              "--amplitudes and --max-current then apply to every wheel.",
     ),
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+    optimize: bool = typer.Option(
+        False, "--optimize",
+        help="Edge: choose the amplitude per line that minimises a criterion of the "
+             "predicted parameter covariance (at --rms, within --max-current).",
+    ),
+    criterion: str | None = typer.Option(
+        None, "--criterion", help="With --optimize: D (log det, default) or A (sum of the "
+        "relative variances)."),
+    target: str | None = typer.Option(
+        None, "--target", metavar="NAME,NAME",
+        help="With --optimize: minimise the relative variances of these parameters."),
+    prior: Path | None = typer.Option(
+        None, "--prior", help="With --optimize: parameter TOML or fit JSON of the prior plant "
+        "(default nominal)."),
+    noise_frf: Path | None = typer.Option(
+        None, "--noise-frf", help="With --optimize: a previous FRF file whose noise covariance "
+        "sets the noise level (default: the simulator's noise settings)."),
+    free: str | None = typer.Option(
+        None, "--free", metavar="NAME,NAME",
+        help="With --optimize: free parameters (default: the prior fit's, else "
+             "C_w,Theta,Theta_w,l_h)."),
 ) -> None:
     """Design a random-phase multisine excitation and write it (with optional exports)."""
     from cubli_sysid.workflows.design import make_design_files
 
+    opt_given = [n for n, v in (("--criterion", criterion), ("--target", target),
+                                ("--prior", prior), ("--noise-frf", noise_frf),
+                                ("--free", free)) if v is not None]
+    if optimize or opt_given:
+        _optimize(optimize, opt_given, output, export, force, inputs, criterion, target, prior,
+                  noise_frf, free, fs=fs, f_min=f_min, f_max=f_max, df=df,
+                  realizations=realizations, periods=periods,
+                  transient_periods=transient_periods, rms=rms, seed=seed, lines=lines,
+                  group_size=group_size, phases=phases, amplitude_spectrum=amplitudes,
+                  max_current=max_current)
+        return
     result = make_design_files(
         output, export=export, force=force, inputs=inputs, fs=fs, f_min=f_min, f_max=f_max, df=df,
         realizations=realizations, periods=periods, transient_periods=transient_periods,
@@ -72,7 +104,72 @@ def design(
     _print_summary(result)
 
 
-def _print_summary(result) -> None:  # noqa: ANN001
+def _names(text: str | None) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip()) if text else ()
+
+
+def _optimize(optimize: bool, given: list[str], output: str, export: list[str], force: bool,
+              inputs: int, criterion: str | None, target: str | None, prior: Path | None,
+              noise_frf: Path | None, free: str | None, **options: object) -> None:
+    """``design --optimize``: check the option set, optimize, print both predictions."""
+    from cubli_sysid.errors import CubliError
+    from cubli_sysid.workflows.design_optimize import make_optimized_design_files
+
+    if not optimize:
+        raise CubliError(f"{given[0]} only applies with --optimize")
+    if inputs != 1:
+        raise CubliError("--optimize designs edge experiments only (--inputs 1)")
+    if options.get("amplitude_spectrum") is not None:
+        raise CubliError("--amplitudes cannot be combined with --optimize (the optimization "
+                         "chooses the amplitudes)")
+    if target is not None and not _names(target):
+        raise CubliError("--target: no parameter given")
+    result = make_optimized_design_files(
+        output, export=export, force=force, criterion=criterion, targets=_names(target),
+        prior=prior, noise_frf=noise_frf, free=_names(free) or None, **options)
+    _print_summary(result, before_files=_print_prediction)
+
+
+def _print_prediction(result) -> None:  # noqa: ANN001
+    """The predicted std of every free parameter, optimized against flat."""
+    import numpy as np
+    from rich.table import Table
+
+    from cubli_sysid.edge.plant import EDGE_MODEL
+
+    o = result.optimal
+    p, p_flat = 0.5 * o.design.amplitudes**2, 0.5 * o.flat.amplitudes**2
+    what = {"D": "D-optimal (log det of the relative covariance)",
+            "A": "A-optimal (sum of the relative variances)",
+            "targets": f"sum of the relative variances of {', '.join(o.targets)}"}[o.criterion]
+    info = Table(show_header=False, box=None, pad_edge=False)
+    info.add_column(style="bold")
+    info.add_column()
+    info.add_row("optimized", what + ("" if o.optimum.converged else " (not converged)"))
+    info.add_row("prior", result.prior_source)
+    info.add_row("noise", str(o.design.extra.get("optimized_noise_frf", "?")) + ", outputs "
+                 + ", ".join(o.design.extra.get("optimized_outputs", [])))
+    info.add_row("rms of r", f"{np.sqrt(p.sum()):.4g} A (flat design at the same rms)"
+                 + (f", scaled by {o.rms_scale:.4g} for --max-current" if o.rms_scale < 1
+                    else ""))
+    info.add_row("rms of u", f"{o.info.current_rms(p):.4g} A optimized, "
+                 f"{o.info.current_rms(p_flat):.4g} A flat (excited part, closed loop)")
+    top = np.argsort(p)[::-1][:5]
+    info.add_row("largest lines", ", ".join(f"{o.design.f[k]:g} Hz {100 * p[k] / p.sum():.0f} %"
+                                           for k in top))
+    out.print(info)
+    table = Table(title="predicted std")
+    for c in ("parameter", "unit", "prior", "flat", "optimized", "ratio"):
+        table.add_column(c, justify="left" if c in ("parameter", "unit") else "right")
+    for j, n in enumerate(o.info.names):
+        mark = " *" if n in o.targets else ""
+        table.add_row(n + mark, EDGE_MODEL.param_info[n].unit, f"{o.info.values[j]:.4g}",
+                      f"{o.std_flat[j]:.3g}", f"{o.std[j]:.3g}",
+                      f"{o.std[j] / o.std_flat[j]:.3f}")
+    out.print(table)
+
+
+def _print_summary(result, before_files=None) -> None:  # noqa: ANN001
     from rich.table import Table
 
     from cubli_sysid.excitation.orthogonal import OrthogonalSummary
@@ -101,6 +198,8 @@ def _print_summary(result) -> None:  # noqa: ANN001
     for i in range(s.realizations):
         table.add_row(str(i), f"{s.rms[i]:.4f}", f"{s.peak[i]:.4f}", f"{s.crest[i]:.3f}")
     out.print(table)
+    if before_files is not None:
+        before_files(result)
     for p in result.files:
         out.print(f"wrote {p}", markup=False)
 

@@ -56,8 +56,9 @@ def estimate(
     transient: str = typer.Option(
         "lpm", "--transient", metavar="lpm|skip",
         help="lpm: remove the transient and the leakage of slow non-periodic components "
-             "by the local polynomial method, transient periods used; skip: drop the "
-             "transient periods (eqs. 26-30 on the rest).",
+             "by the local polynomial method, transient periods used (corner and other "
+             "multi-input logs: on the steady-state periods, with the FRF moved to each "
+             "line); skip: drop the transient periods (eqs. 26-30 on the rest).",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     force: bool = typer.Option(False, "--force", help="Replace an existing output file."),

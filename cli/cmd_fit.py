@@ -1,4 +1,4 @@
-"""`cubli-sysid fit`: maximum-likelihood fit of the edge parameters to an FRF file."""
+"""`cubli-sysid fit`: maximum-likelihood fit of the edge or corner parameters to an FRF file."""
 
 from __future__ import annotations
 
@@ -52,10 +52,14 @@ def fit(
                                help="Fit JSON to write (.json)."),
     params: Path | None = typer.Option(
         None, "--params", help="Parameter TOML with start values and the fixed parameters "
-        "(default: the shipped nominal file)."),
+        "(default: the shipped nominal file of the model)."),
+    model: str | None = typer.Option(
+        None, "--model", help="edge | corner (default: the model with the FRF's inputs and "
+        "outputs)."),
     free: str | None = typer.Option(
-        None, "--free", help="Comma-separated free parameters (default C_w,Theta,Theta_w,"
-        "l_h; fittable: K_m,C_w,Theta,Theta_w,l_h,tau)."),
+        None, "--free", help="Comma-separated free parameters (edge: default C_w,Theta,"
+        "Theta_w,l_h, fittable K_m,C_w,Theta,Theta_w,l_h,tau; corner: default all but "
+        "K_m_1..3, fittable Theta_11..Theta_23,c_1..3,Theta_w_1..3,C_w_1..3,K_m_1..3)."),
     fix: list[str] = typer.Option(
         [], "--fix", help="NAME=VALUE: hold a parameter at VALUE [SI]; repeatable."),
     outputs: str | None = typer.Option(
@@ -89,13 +93,15 @@ def fit(
     result = run_fit(
         frf_file, output, params_path=params, params_out=params_out, force=force,
         free=_split(free), fixed=_parse_fix(fix), outputs=_split(outputs), weight=weight,
-        delay=delay, n_starts=starts, uncertainty=uncertainty, cost=cost,
+        delay=delay, n_starts=starts, uncertainty=uncertainty, cost=cost, model=model,
     )
     if result.weighting.note:
         warn(result.weighting.note)
     if result.cost_note:
         warn(result.cost_note)
-    table = Table(title=f"fit of {frf_file.name}: {', '.join(result.outputs)}",
+    fitted = (", ".join(result.outputs) if len(result.outputs) <= 6 else
+              f"{len(result.outputs)} elements {result.outputs[0]} .. {result.outputs[-1]}")
+    table = Table(title=f"fit of {frf_file.name}: {fitted}",
                   box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 0, 0, 1))
     for col in ("parameter", "value", "std", "CRB", "rel. std", "unit", "nominal",
                 "change"):  # fits 80 columns: only the unit may wrap

@@ -27,6 +27,10 @@ def simulate(
         None, "--controller-params",
         help="Parameters the LQR is designed from (TOML; a 3D file in corner mode); "
              "default nominal."),
+    controller: Path | None = typer.Option(
+        None, "--controller",
+        help="corner mode: a controller file of 'design-controller' (its gains, rate and "
+             "balance point), instead of --controller-params."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     coulomb: float | None = typer.Option(
         None, "--coulomb",
@@ -71,10 +75,14 @@ def simulate(
         False, "--log-imu", help="corner mode: also log the six raw IMUs."),
     mcap: Path | None = typer.Option(
         None, "--mcap", help="corner mode: also write the log as ROS 2 MCAP to this file."),
+    engine: str | None = typer.Option(
+        None, "--engine", help="Loop engine: numba (compiled, equal to the reference to 1e-9) "
+        "or numpy (the reference). Default numba in corner mode, numpy in edge mode."),
 ) -> None:
     """Simulate the Cubli balancing under the nominal LQR (edge, or corner with --mode corner)."""
     if mode not in ("edge", "corner"):
         raise CubliError(f"--mode must be edge or corner, got {mode!r}")
+    engine = _engine(engine, mode)
     edge_only = {"--coulomb": coulomb is not None, "--input-noise": input_noise is not None,
                  "--gyro-noise": gyro_noise is not None, "--tilt-noise": tilt_noise is not None,
                  "--wheel-noise": wheel_noise is not None,
@@ -83,7 +91,7 @@ def simulate(
     corner_only = {"--duration": duration is not None, "--offset-deg": offset_deg is not None,
                    "--integrator/--no-integrator": integrator is not None,
                    "--setpoint-deg": setpoint_deg is not None, "--log-imu": log_imu,
-                   "--mcap": mcap is not None}
+                   "--mcap": mcap is not None, "--controller": controller is not None}
     wrong = [k for k, used in (edge_only if mode == "corner" else corner_only).items() if used]
     if wrong:
         other = "edge" if mode == "corner" else "corner"
@@ -92,7 +100,8 @@ def simulate(
     if mode == "corner":
         _corner(design, output, params, controller_params, seed,
                 10.0 if duration is None else duration, offset_deg or "2,0",
-                True if integrator is None else integrator, setpoint_deg, log_imu, mcap, force)
+                True if integrator is None else integrator, setpoint_deg, log_imu, mcap, force,
+                controller=controller, explicit_loop=integrator is not None, engine=engine)
         return
     if design is None:
         raise CubliError("edge mode needs a design file: cubli-sysid simulate DESIGN -o OUT")
@@ -102,9 +111,19 @@ def simulate(
         design, output, params_path=params, controller_params_path=controller_params,
         seed=seed, coulomb=coulomb, input_noise=input_noise, gyro_noise=gyro_noise,
         tilt_noise=tilt_noise, wheel_noise=wheel_noise, quantization=quantization,
-        delay=delay, no_noise=no_noise, no_friction=no_friction, force=force,
+        delay=delay, no_noise=no_noise, no_friction=no_friction, force=force, engine=engine,
     )
     _print_edge_summary(result, output)
+
+
+def _engine(engine: str | None, mode: str) -> str:
+    """The loop engine of ``--engine`` (default: numba for the corner, numpy for the edge,
+    the faster whole process in each; docs/corner.md, docs/simulator.md)."""
+    if engine is None:
+        return "numba" if mode == "corner" else "numpy"
+    if engine not in ("numpy", "numba"):
+        raise CubliError(f"--engine must be numpy or numba, got {engine!r}")
+    return engine
 
 
 def _print_edge_summary(result: SimResult, output: Path) -> None:
@@ -132,10 +151,16 @@ def _pitch_roll(option: str, text: str) -> tuple[float, float]:
 
 
 def _corner(design, output, params, controller_params, seed, duration, offset_deg, integrator,
-            setpoint_deg, log_imu, mcap, force):
+            setpoint_deg, log_imu, mcap, force, controller=None, explicit_loop=False,
+            engine="numba"):
     """``--mode corner``: the 3D simulator of :mod:`cubli_sysid.corner.simulation`."""
     from cubli_sysid.corner.simulation import CornerSettings
     from cubli_sysid.workflows.simulate import run_corner_simulation, summary
+
+    if controller is not None and (explicit_loop or setpoint_deg is not None):
+        raise CubliError("--integrator/--no-integrator and --setpoint-deg do not apply with "
+                         "--controller: the controller file fixes both (design-controller "
+                         "--no-integrator)")
 
     b, g = _pitch_roll("--offset-deg", offset_deg)
     setpoint = None if setpoint_deg is None else _pitch_roll("--setpoint-deg", setpoint_deg)
@@ -147,7 +172,8 @@ def _corner(design, output, params, controller_params, seed, duration, offset_de
                               integrator=integrator, setpoint_deg=setpoint, log_imu=log_imu)
     result = run_corner_simulation(
         output, params_path=params, design_path=design, settings=settings, seed=seed,
-        force=force, mcap_output=mcap, controller_params_path=controller_params)
+        force=force, mcap_output=mcap, controller_params_path=controller_params,
+        controller_path=controller, engine=engine)
     s = summary(result)
     out.print(f"corner: simulated {s['duration_s']:.1f} s ({s['samples']} samples, "
               f"{s['segments']} segment(s)); equilibrium (yaw, pitch, roll) = "

@@ -5,7 +5,8 @@ units and meanings of its parameters and the map between a parameter object and 
 its sampled-data FRF at given frequencies with shape (ny, nu, F) (outputs, inputs, lines)
 and the derivatives of that FRF; the local identifiability of a free set; nominal values;
 and the text of a parameter file (:mod:`cubli_sysid.io.params` reads and writes the files).
-The edge model (:data:`cubli_sysid.edge.plant.EDGE_MODEL`) implements it.
+The edge model (:data:`cubli_sysid.edge.plant.EDGE_MODEL`) and the corner model
+(:data:`cubli_sysid.corner.plant.CORNER_MODEL`) implement it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from cubli_sysid.corner.plant import CORNER_MODEL
 from cubli_sysid.edge.plant import EDGE_MODEL
 from cubli_sysid.errors import CubliError
 
@@ -68,7 +70,7 @@ class PlantModel(Protocol):
 
 
 #: The models by name.
-MODELS: dict[str, PlantModel] = {EDGE_MODEL.name: EDGE_MODEL}
+MODELS: dict[str, PlantModel] = {EDGE_MODEL.name: EDGE_MODEL, CORNER_MODEL.name: CORNER_MODEL}
 
 
 def get_model(name: str) -> PlantModel:

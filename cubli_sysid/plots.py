@@ -18,6 +18,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from cubli_sysid.plots_corner import CORNER_PLOTTERS
+from cubli_sysid.plots_study import STUDY_PLOTTERS
+
 #: Paper Fig. 8 colours.
 COLORS = {
     "G": "#2ca02c",  # green: measured FRF
@@ -584,3 +587,5 @@ def condition_figure(f: np.ndarray, cond: np.ndarray, cond_mean: np.ndarray | No
 
 
 PLOTTERS.update({"frf_grid": frf_grid_figure, "condition": condition_figure})
+PLOTTERS.update(CORNER_PLOTTERS)  # frf_grid_model, balance: cubli_sysid.plots_corner
+PLOTTERS.update(STUDY_PLOTTERS)  # study_errors, study_ratios: cubli_sysid.plots_study

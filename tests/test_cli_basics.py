@@ -202,9 +202,10 @@ def test_success_path_of_probe(cli, probe_app, tmp_path):
 
 
 def test_no_command_is_a_stub_any_more():
-    from cubli_sysid.cli.commands import COMMANDS
+    from cubli_sysid.cli.commands import COMMANDS, load_command
 
-    stubs = [name for name, func in COMMANDS
+    funcs = [(name, load_command(name)) for name, _ in COMMANDS]
+    stubs = [name for name, func in funcs
              if (func.__doc__ or "").startswith("Not yet available")
              or not inspect.signature(func).parameters]
     assert stubs == []

@@ -23,9 +23,10 @@ def test_covariances_against_the_scatter_of_50_experiments():
     excitation at the lowest lines: the first-order covariances need a clean input).
 
     Measured (50 runs): |G - G_true|^2 / var_total has median 0.785 and mean 1.47 (F(2, 6):
-    0.78, 1.5); the mean square error over var_total is 0.95-1.05 per pair; over var_noise
-    0.91-1.03 for the tilt and housing-rate outputs but 0.46-0.59 for the wheel rates, whose
-    noise covariance is conservative (see docs/corner.md); correlations within 0.17."""
+    0.78, 1.5); the mean square error over var_total is 0.95-1.05 per pair. With the
+    default local polynomial method (benchmarks/mc_mimo_frf.py, 120 runs) the scatter over
+    var_noise is 0.97-1.03 for the tilt and housing rates and 0.87-0.92 for the wheel rates
+    (see docs/corner.md; tests/test_frf_mimo_mc.py checks every pair within 15 %)."""
     G, vt, vn, cn = [], [], [], []
     for s in range(RUNS):
         d = CornerDesign.of(design_orthogonal(3, fs=50.0, f_min=0.2, f_max=5.0, df=0.2,
@@ -63,7 +64,6 @@ def test_covariances_against_the_scatter_of_50_experiments():
         return np.real(c / (sd[:, :, None] * sd[:, None, :])).mean(axis=0)
 
     ce, cp = corr(emp), corr(pred)
-    strong = (np.abs(cp) > 0.3) & ~np.eye(ce.shape[0], dtype=bool)
-    assert strong.sum() >= 10
-    assert np.abs(ce - cp)[strong].max() < 0.25
-    assert np.abs(ce - cp)[strong].mean() < 0.12
+    off = ~np.eye(ce.shape[0], dtype=bool)  # the LPM's correlations are all weak (< 0.3)
+    assert np.abs(ce - cp)[off].max() < 0.15
+    assert np.abs(ce - cp)[off].mean() < 0.05

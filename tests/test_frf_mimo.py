@@ -104,8 +104,7 @@ def test_vectorised_estimator_equals_loop_by_loop():
     rng = np.random.default_rng(3)
     Z, Rk, _ = closed_loop_spectra(rng, R=3, P=4, F=5)
     Rk = Rk * (1 + 0.2 * rng.standard_normal(Rk.shape))  # a reference that is not ideal
-    frf = mimo_frf_from_spectra(Z, 50.0, 100, np.arange(2, 7), IN3, OUT2, reference=Rk,
-                                noise_lag=0)
+    frf = mimo_frf_from_spectra(Z, 50.0, 100, np.arange(2, 7), IN3, OUT2, reference=Rk)
     ref = loop_by_loop(Z, Rk)
     scale = np.abs(ref["G"]).max()
     np.testing.assert_allclose(np.transpose(frf.G, (2, 0, 1)), ref["G"], atol=1e-12 * scale)
@@ -126,7 +125,7 @@ def test_one_input_is_the_single_input_estimator():
     rng = np.random.default_rng(4)
     Z, Rk, _ = closed_loop_spectra(rng, R=4, P=3, F=7, nu=1, ny=3)
     frf = mimo_frf_from_spectra(Z, 50.0, 500, np.arange(1, 8), ("u",), ("a", "b", "c"),
-                                reference=Rk, noise_lag=0)
+                                reference=Rk)
     Zal = Z[:, 0] * np.exp(-1j * np.angle(Rk[:, 0, 0]))[:, None, None, :]
     siso = frf_from_spectra(Zal, 50.0, 500, np.arange(1, 8), ("a", "b", "c"), input="u")
     for k in ("G", "var_noise", "var_total", "cov_noise", "cov_total", "U_R", "Y_R",

@@ -63,7 +63,9 @@ def virtual_single_input(u: np.ndarray, y: np.ndarray, j: int, lines: np.ndarray
 
 
 def test_each_input_column_is_the_virtual_single_input_estimate(tmp_path):
-    frf = estimate_logs(description(tmp_path, "100mV"), output=tmp_path / "frf.h5")
+    # the period means of eq. (26), as the virtual single-input estimate below
+    frf = estimate_logs(description(tmp_path, "100mV"), output=tmp_path / "frf.h5",
+                        transient="skip")
     assert frf.G.shape == (3, 3, 3839) and frf.inputs == ("u1", "u2", "u3")
     assert max(frf.quality["cond_U"]) < 1.1  # orthogonal and equal amplitudes
     u = np.load(FSM / "u_100mV_train.npy")
@@ -75,12 +77,28 @@ def test_each_input_column_is_the_virtual_single_input_estimate(tmp_path):
         assert np.median(rel) < 1e-3 and np.quantile(rel, 0.95) < 1e-2, (j, np.median(rel))
     back = read_frf(tmp_path / "frf.h5")
     np.testing.assert_array_equal(back.G, frf.G)
+    # the default (local polynomial method) differs from the period means by its noise only
+    lpm = estimate_logs(description(tmp_path, "100mV"))
+    assert lpm.quality["transient_removal"]["removed"]
+    assert np.median(np.abs(lpm.G - frf.G) ** 2 / lpm.var_noise) < 0.5  # measured 0.26
+
+
+def test_the_independent_checks_figures_are_input_u1_per_output():
+    """The independent check's 5.5, 3.9 and 6.8 dB at 100 mV are the median total over
+    noise ratios of the virtual single-input experiment of input u1, per output y1..y3
+    (measured 5.55, 3.92, 6.76); the estimator's per-input medians over all outputs group
+    differently (docs/corner.md)."""
+    u = np.load(FSM / "u_100mV_train.npy")
+    y = np.load(FSM / "y_100mV_train.npy")
+    siso, _ = virtual_single_input(u, y, 0, np.arange(1, 3840))
+    r = np.median(10 * np.log10(siso.var_total / siso.var_noise), axis=-1)[:, 0]
+    np.testing.assert_allclose(r, [5.5, 3.9, 6.8], atol=0.1)
 
 
 def test_total_over_noise_ratios_are_reported_and_grow_with_the_level(tmp_path, cli):
     ratio = {}
     for level in ("100mV", "300mV"):
-        f = estimate_logs(description(tmp_path, level))
+        f = estimate_logs(description(tmp_path, level), transient="skip")
         s = f.quality["summary"]["inputs"]
         ratio[level] = [s[i]["total_over_noise_db"] for i in ("u1", "u2", "u3")]
     # median over outputs and lines of 10 log10(var_total/var_noise); measured at 100 mV:

@@ -237,3 +237,26 @@ def test_fuzz_mutated_files_raise_only_cubli_error(tmp_path, kind, flips, cut, d
     except CubliError:
         pass
     assert time.perf_counter() - t0 < 10
+
+
+def test_global_heap_that_would_hang_hdf5_is_refused(tmp_path):
+    """One damaged object size in a global heap (where string attributes live) can make
+    the HDF5 library loop forever on the attribute; the reader refuses the file first."""
+    p = tmp_path / "frf.h5"
+    write_frf(p, _frf(F=3))
+    data = bytearray(p.read_bytes())
+    at = data.find(b"GCOL")
+    assert at >= 0 and data[at + 4] == 1
+    # the first object's size made to jump the walk onto 16 zero bytes (read as a
+    # free-space object of size 0), as in a fuzzed file that hung the library
+    q = at + 16
+    end = at + int.from_bytes(data[at + 8:at + 16], "little")
+    z = next(z for z in range(q + 24, end - 16, 8) if not any(data[z:z + 16]))
+    data[q + 8:q + 16] = (z - q - 16).to_bytes(8, "little")
+    m = tmp_path / "bad.h5"
+    m.write_bytes(bytes(data))
+    t0 = time.perf_counter()
+    with pytest.raises(CubliError, match="damaged HDF5 global heap"):
+        read_frf(m)
+    assert time.perf_counter() - t0 < 5
+    read_frf(p)  # the intact file reads

@@ -387,7 +387,9 @@ def test_realization_found_twice_is_warned(case, tmp_path):
     a = write_ros2(tmp_path / "a.mcap", t, sig)
     t2, sig2, _ = build_log(d, reals[:1], seed=4)
     b = write_ros2(tmp_path / "b.mcap", t2 + 10**12, sig2)  # realization 0 again, later
-    with pytest.warns(CubliWarning, match="design realization 0 also matches in b.mcap"):
+    # both play realization 0 equally well (correlation 1 to rounding): either is used,
+    # the warning names the other
+    with pytest.warns(CubliWarning, match=r"design realization 0 also matches in [ab]\.mcap"):
         f = estimate_logs([a, b], design=d)
     assert f.quality["realizations"][0]["source"] in ("a.mcap", "b.mcap")
 

@@ -107,3 +107,202 @@ def test_lazy_realization_reads_on_access(tmp_path):
             rz["theta_h"]
     with pytest.raises(CubliError, match="non-finite"):
         estimate_logs([p])
+
+
+# --------------------------------------------------------------------------- imports
+
+#: Runs the command line in a fresh interpreter and prints the modules it imported.
+_IMPORTS = """
+import json, sys
+from cubli_sysid.cli.main import main
+try:
+    main(sys.argv[1:])
+except SystemExit as exc:
+    code = exc.code
+print(json.dumps({"code": code, "modules": sorted(sys.modules)}))
+"""
+
+#: Modules no start-up may load: the maths, the file formats, the plots and the consoles
+#: are imported by the commands that use them.
+_NOT_AT_STARTUP = ("numpy", "scipy", "h5py", "mcap", "mcap_ros2", "matplotlib", "dask",
+                   "distributed", "numba", "rich", "pydantic", "importlib.metadata")
+
+#: Modules the ingest and estimation path never uses.
+_NOT_ON_INGEST = ("matplotlib", "scipy.signal", "dask", "distributed", "pydantic")
+
+
+def imported(*args: str, cwd=None) -> set[str]:  # noqa: ANN001
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _IMPORTS, *map(str, args)],
+                         capture_output=True, text=True, cwd=cwd, check=False)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc["code"] in (0, None), out.stderr
+    return set(doc["modules"])
+
+
+def _loaded(mods: set[str], names) -> list[str]:  # noqa: ANN001
+    return [n for n in names if n in mods or any(m.startswith(n + ".") for m in mods)]
+
+
+def test_help_and_version_import_no_command():
+    """``--help`` lists every command from the registry without importing any command
+    module (registration is lazy), nor numpy, rich, dask, matplotlib...; ``--version``
+    likewise, reading versions from the installed metadata only."""
+    from cubli_sysid.cli.commands import COMMANDS
+
+    for args in (["--help"], ["--version"], []):
+        mods = imported(*args)
+        assert _loaded(mods, [m for m in _NOT_AT_STARTUP
+                              if not (args == ["--version"] and m == "importlib.metadata")]
+                       ) == [], args
+        cmds = sorted(m for m in mods if m.startswith("cubli_sysid.cli.cmd_"))
+        assert cmds == [], (args, cmds)
+    assert len(COMMANDS) >= 8
+    # a command's own --help imports its module, and still no maths
+    mods = imported("estimate", "--help")
+    assert "cubli_sysid.cli.cmd_estimate" in mods
+    assert "cubli_sysid.cli.cmd_fit" not in mods
+    assert _loaded(mods, ("numpy", "h5py", "matplotlib", "dask", "scipy")) == []
+
+
+def test_every_registered_command_loads():
+    """Each entry of the registry names a function with parameters (a typo in a lazy
+    ``module:function`` string would otherwise only show when the command runs)."""
+    import inspect
+
+    from cubli_sysid.cli.commands import COMMANDS, SHORT_HELP, load_command
+
+    for name, _target in COMMANDS:
+        func = load_command(name)
+        assert inspect.signature(func).parameters, name
+        assert name in SHORT_HELP
+
+
+def test_estimate_imports_only_what_it_uses(tmp_path):
+    """``estimate`` of an experiment HDF5 file and of a ROS 2 MCAP log loads neither
+    matplotlib nor scipy.signal (the reference matching is numpy) nor dask."""
+    from cubli_sysid.edge.simulation import simulate_edge
+    from cubli_sysid.excitation.design import design_multisine
+    from cubli_sysid.io.hdf5 import write_design
+    from cubli_sysid.io.mcap_ros2 import write_ros2_mcap
+
+    d = design_multisine(fs=50, f_min=1, f_max=5, df=1, realizations=2, periods=4,
+                         transient_periods=1, seed=1)
+    write_design(tmp_path / "d.h5", d)
+    res = simulate_edge(d, seed=2)
+    write_experiment(tmp_path / "e.h5", res.experiment)
+    write_ros2_mcap(tmp_path / "e.mcap", res)
+    for args in (["estimate", "e.h5", "-o", "f1.h5"],
+                 ["estimate", "e.mcap", "--design", "d.h5", "-o", "f2.h5"],
+                 ["inspect", "e.mcap"]):
+        mods = imported(*args, cwd=tmp_path)
+        assert _loaded(mods, _NOT_ON_INGEST) == [], (args, _loaded(mods, _NOT_ON_INGEST))
+    assert (tmp_path / "f1.h5").exists() and (tmp_path / "f2.h5").exists()
+
+
+# --------------------------------------------------------------------------- fast paths
+
+
+def test_reference_correlation_is_numpy_and_equal():
+    """The reference matching's FFT correlation (numpy, no scipy.signal) equals the direct
+    sum and scipy's FFT correlation."""
+    from scipy.signal import correlate
+
+    from cubli_sysid.io.segmentation import correlate_valid, fft_length
+
+    assert [fft_length(n) for n in (1, 7, 1025, 250_000)] == [1, 8, 1080, 250_000]
+    rng = np.random.default_rng(5)
+    for nx, nt in ((100, 100), (1001, 37), (4000, 999), (777, 1)):
+        x, t = rng.standard_normal(nx), rng.standard_normal(nt)
+        direct = np.array([x[k:k + nt] @ t for k in range(nx - nt + 1)])
+        got = correlate_valid(x, t)
+        scale = np.abs(direct).max()
+        assert got.shape == direct.shape
+        assert np.abs(got - direct).max() <= 1e-13 * scale
+        assert np.abs(got - correlate(x, t, mode="valid", method="fft")).max() <= 1e-13 * scale
+
+
+def test_band_dft_equals_the_record_fft():
+    """The record's DFT at the LPM's bins by short FFTs equals numpy.fft.rfft there, with
+    and without leading axes, and falls back to the whole FFT where no split fits."""
+    from cubli_sysid.frf.banddft import dft_bins, split_length
+    from cubli_sysid.frf.lpm import lpm_setup
+
+    rng = np.random.default_rng(6)
+    for N, Pt, lines in ((20_000, 21, np.arange(1, 101)), (2000, 7, np.arange(3, 60, 2)),
+                         (500, 8, np.arange(1, 40)), (4099, 3, np.arange(1, 9))):
+        s = lpm_setup(lines, N, Pt)
+        bins = np.concatenate([s.centre[:, None], s.idx], axis=1)
+        x = rng.standard_normal((2, Pt * N))
+        ref = np.fft.rfft(x, axis=-1)[..., bins]
+        got = dft_bins(x, bins)
+        assert got.shape == ref.shape
+        assert np.abs(got - ref).max() <= 1e-13 * np.abs(ref).max(), (N, Pt)
+        np.testing.assert_allclose(dft_bins(x[0], bins), ref[0], rtol=0,
+                                   atol=1e-13 * np.abs(ref).max())
+    assert split_length(420_000, 2120) == 4375 and split_length(3 * 4099, 10) is None
+
+
+def test_unique_sorted_is_numpy_unique():
+    from cubli_sysid.io.mcap_common import unique_sorted
+
+    rng = np.random.default_rng(7)
+    for a in (np.array([], np.int64), np.array([3]), rng.integers(0, 50, 1000),
+              np.array([2, 2, 2]), rng.integers(-10**15, 10**15, 5000)):
+        u = unique_sorted(a)
+        assert np.array_equal(u, np.unique(a)) and u.dtype == np.unique(a).dtype
+
+
+def test_cdr_layouts_give_the_walk_values():
+    """Messages read at a learnt layout's offsets give exactly the field-by-field walk's
+    values, over messages of many layouts (string and sequence lengths vary), block after
+    block with the layouts kept, little and big endian."""
+    from mcap_make import IMU, JS, V3S, messages
+
+    from cubli_sysid.io.mcap_cdr import MAX_LAYOUTS, decode_cdr, schema_defs
+    from cubli_sysid.io.mcap_ros2 import MSGDEFS
+
+    msgs = messages(300, seed=3)
+    plans = {"/wheel": (JS, [(("effort", 0), ("header", "stamp")),
+                             (("velocity", 1), None)]),
+             "/imu": (IMU, [(("angular_velocity", "x"), ("header", "stamp"))]),
+             "/two": (V3S, [(("vector", "x"), ("header", "stamp"))]),
+             "/be": (V3S, [(("vector", "y"), ("header", "stamp"))])}
+    for topic, (name, plan) in plans.items():
+        data = [m for m in msgs if m[0] == topic]
+        buf = np.frombuffer(b"".join(m[3] for m in data), np.uint8)
+        ends = np.cumsum([len(m[3]) for m in data])
+        starts = ends - [len(m[3]) for m in data]
+        lt = np.array([m[2] for m in data], np.int64)
+        defs = schema_defs(name, MSGDEFS[name])
+        ref = decode_cdr(buf, starts, ends, lt, defs, name, plan)
+        layouts: dict = {}
+        for a, b in ((0, 40), (40, 41), (41, len(data))):  # blocks, layouts kept
+            got = decode_cdr(buf, starts[a:b], ends[a:b], lt[a:b], defs, name, plan, layouts)
+            for (t, v), (t0, v0) in zip(got, ref, strict=True):
+                assert np.array_equal(t, t0[a:b]) and np.array_equal(v, v0[a:b]), topic
+        assert sum(len(v) for v in layouts.values()) <= 2 * MAX_LAYOUTS
+
+
+def test_design_size_limit_admits_the_benchmark_log():
+    """The design bound follows the experiment reading bound (five signals in 2**27
+    samples): the benchmark's R = 40 x (1 + 20) x 20 000 design is read, a larger one is
+    refused before anything is computed."""
+    from cubli_sysid.io.hdf5 import (
+        MAX_DESIGN_SAMPLES,
+        MAX_EXPERIMENT_ELEMENTS,
+        _check_design_size,
+    )
+
+    assert MAX_DESIGN_SAMPLES * 5 <= MAX_EXPERIMENT_ELEMENTS < (MAX_DESIGN_SAMPLES + 1) * 5
+    assert 40 * 20_000 * 21 <= MAX_DESIGN_SAMPLES
+
+    class G(dict):  # a group without datasets: the sample bound is checked first
+        name = "/design"
+        file = type("F", (), {"filename": "d.h5"})()
+
+    with pytest.raises(CubliError, match=r"R N \(P_t \+ P\)"):
+        _check_design_size(G(), 20_000, 100, 1, 40)

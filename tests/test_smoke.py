@@ -21,7 +21,9 @@ def test_help_summaries_are_whole_sentences(cli):
     r = cli("--help")
     listing = r.stdout.split("Commands:", 1)[1]
     lines = [ln for ln in listing.splitlines() if ln.strip()]
-    assert len(lines) == 8
+    from cubli_sysid.cli.commands import COMMANDS
+
+    assert len(lines) == len(COMMANDS)  # one line each: a summary that wraps fails here
     for ln in lines:
         assert ln.rstrip().endswith("."), ln
         assert not ln.rstrip().endswith("..."), ln

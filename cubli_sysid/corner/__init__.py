@@ -1,5 +1,6 @@
 """The 3D Cubli on its corner: rotations, parameters, model, control, tilt, design, simulation."""
 
+from cubli_sysid.corner.balancing import BalanceMetrics, balance_metrics, tilt_from_balance_deg
 from cubli_sysid.corner.control import (
     LQR3D_SCALES,
     CornerLQR,
@@ -12,6 +13,13 @@ from cubli_sysid.corner.control import (
     uncontrollable_direction,
 )
 from cubli_sysid.corner.design import CornerDesign
+from cubli_sysid.corner.inertia import (
+    PrincipalAxes,
+    equilibrium_from_c,
+    equilibrium_with_cov,
+    principal_axes,
+    tilt_off_diagonal,
+)
 from cubli_sysid.corner.model import (
     Linearization,
     accelerations,
@@ -57,6 +65,7 @@ from cubli_sysid.corner.simulation import (
     CornerResult,
     CornerSettings,
     simulate_corner,
+    simulate_corner_batch,
 )
 from cubli_sysid.corner.tilt import (
     ComplementaryFilter,
@@ -113,6 +122,14 @@ __all__ = [
     "lqr_corner",
     "closed_loop_radius",
     "check_stabilises",
+    "PrincipalAxes",
+    "principal_axes",
+    "equilibrium_from_c",
+    "equilibrium_with_cov",
+    "tilt_off_diagonal",
+    "BalanceMetrics",
+    "balance_metrics",
+    "tilt_from_balance_deg",
     "ImuLayout",
     "imu_layout_from_mapping",
     "TiltEstimator",
@@ -128,4 +145,5 @@ __all__ = [
     "CornerSettings",
     "CornerResult",
     "simulate_corner",
+    "simulate_corner_batch",
 ]

@@ -319,10 +319,29 @@ def linearize3d(p: CornerParams, phi0: np.ndarray | None = None) -> Linearizatio
     """
     phi0 = corner_equilibrium(p) if phi0 is None else np.asarray(phi0, dtype=float)
     F = kinematics_inverse(phi0)
-    Thi = np.linalg.inv(p.Theta_hat)
-    Twi = np.diag(1.0 / p.Theta_w)
-    MG = p.M @ dgravity_dphi(phi0, p.g0)
-    C, K = np.diag(p.C_w), np.diag(p.K_m)
+    A, B = linear_system(F, p.Theta_hat, p.Theta_w, p.M @ dgravity_dphi(phi0, p.g0),
+                         p.C_w, p.K_m)
+    return Linearization(A, B, phi0, F)
+
+
+def linear_system(F: np.ndarray, Theta_hat: np.ndarray, Theta_w: np.ndarray, MG: np.ndarray,
+                  C_w: np.ndarray, K_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (9, 9) and ``B`` (9, 3) of eq. (21) from its blocks (see :func:`linearize3d`).
+
+    Parameters
+    ----------
+    F : ndarray (3, 3)
+        Eq. (19) at the equilibrium.
+    Theta_hat : ndarray (3, 3)
+        ``Theta - diag(Theta_w)`` [kg m^2].
+    Theta_w, C_w, K_m : ndarray (3,)
+        Wheel inertias [kg m^2], frictions [N m s/rad], torque constants [N m/A].
+    MG : ndarray (3, 3)
+        ``M dg/dphi`` at the equilibrium [N m/rad].
+    """
+    Thi = np.linalg.inv(Theta_hat)
+    Twi = np.diag(1.0 / np.asarray(Theta_w))
+    C, K = np.diag(C_w), np.diag(K_m)
     A = np.zeros((9, 9))
     A[0:3, 3:6] = F
     A[3:6, 0:3] = Thi @ MG
@@ -332,7 +351,7 @@ def linearize3d(p: CornerParams, phi0: np.ndarray | None = None) -> Linearizatio
     B = np.zeros((9, 3))
     B[3:6] = -Thi @ K
     B[6:9] = (Thi + Twi) @ K
-    return Linearization(A, B, phi0, F)
+    return A, B
 
 
 # --------------------------------------------------------------------------- section VI

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,6 +195,8 @@ def simulate_corner(
     seed: int = 0,
     controller_params: CornerParams | None = None,
     layout: ImuLayout | None = None,
+    controller: CornerLQR | None = None,
+    engine: str = "numpy",
 ) -> CornerResult:
     """Simulate corner balancing (see the module docstring for what is modelled).
 
@@ -213,6 +216,16 @@ def simulate_corner(
         Model the LQR is designed on (default: the plant's).
     layout : ImuLayout, optional
         IMU positions and mounting (default: face centres).
+    controller : CornerLQR, optional
+        A ready controller (e.g. read from a controller file) instead of the default LQR
+        designed on ``controller_params`` (pass its design parameters there, for the
+        metadata); its rate must be the run's, and ``settings.integrator`` and
+        ``settings.setpoint_deg`` are then the controller's own.
+    engine : {"numpy", "numba"}
+        ``"numpy"`` (default): the reference loop. ``"numba"``: the same loop compiled
+        (:mod:`cubli_sysid.corner.fastsim`), the same RK4 steps and noise draws, equal to
+        the reference to rounding (1e-9, not bit for bit); recorded as
+        ``metadata["engine"]``.
 
     Returns
     -------
@@ -225,49 +238,156 @@ def simulate_corner(
         :func:`~cubli_sysid.corner.control.check_stabilises`; checked before simulating)
         or the Cubli falls (tilt beyond ``settings.fall_angle_deg``).
     """
+    return _simulate(params, [design], settings, [seed], controller_params, layout,
+                     controller, engine, None)[0]
+
+
+#: Loop engines of :func:`simulate_corner` and :func:`simulate_corner_batch`.
+ENGINES: tuple[str, ...] = ("numpy", "numba")
+
+
+def simulate_corner_batch(
+    designs: CornerDesign | OrthogonalDesign | Design | None | Sequence,
+    seeds: Sequence[int],
+    params: CornerParams = NOMINAL3D,
+    settings: CornerSettings = CornerSettings(),
+    controller_params: CornerParams | None = None,
+    layout: ImuLayout | None = None,
+    controller: CornerLQR | None = None,
+    engine: str = "numba",
+    threads: int | None = None,
+) -> list[CornerResult]:
+    """Simulate many independent corner experiments (for Monte Carlo studies).
+
+    Experiment ``e`` is ``simulate_corner(params, designs[e], settings, seeds[e],
+    controller_params, layout, controller, engine)``: the same noise draws and the same
+    result (bit for bit with either engine). The controller is designed once; with
+    ``"numba"`` the experiments run side by side in ``threads`` threads.
+
+    Parameters
+    ----------
+    designs : design, None, or sequence of them
+        One design (or None: unexcited) for every experiment, or one per seed (e.g. new
+        random phases per experiment). All designs must share ``fs``.
+    seeds : sequence of int
+        Seed of each experiment.
+    params, settings, controller_params, layout, controller
+        As :func:`simulate_corner`, common to all experiments.
+    engine : {"numba", "numpy"}
+        Default the compiled loop.
+    threads : int, optional
+        Threads of the compiled engine (default: the CPUs this process may use).
+
+    Returns
+    -------
+    list of CornerResult
+        In the order of ``seeds``.
+
+    Raises
+    ------
+    CubliError
+        Bad arguments, a controller that does not stabilise the plant, or a fall (the
+        message names the experiment and its seed).
+    """
+    seeds = list(seeds)
+    if not seeds:
+        raise CubliError("simulate_corner_batch: no seeds given")
+    if designs is None or isinstance(designs, (Design, OrthogonalDesign)):
+        designs = [designs] * len(seeds)
+    designs = list(designs)
+    if len(designs) != len(seeds):
+        raise CubliError(f"simulate_corner_batch: {len(designs)} designs for "
+                         f"{len(seeds)} seeds")
+    return _simulate(params, designs, settings, seeds, controller_params, layout,
+                     controller, engine, threads, batch=True)
+
+
+def _as_corner_design(design) -> CornerDesign | None:
+    """A design as the :class:`CornerDesign` of a run (None stays None)."""
     if isinstance(design, Design):
-        design = CornerDesign.from_design(design)
-    elif isinstance(design, OrthogonalDesign) and not isinstance(design, CornerDesign):
-        design = CornerDesign.of(design)
+        return CornerDesign.from_design(design)
+    if isinstance(design, OrthogonalDesign) and not isinstance(design, CornerDesign):
+        return CornerDesign.of(design)
+    return design
+
+
+def _simulate(params: CornerParams, designs: list, settings: CornerSettings, seeds: list,
+              controller_params: CornerParams | None, layout: ImuLayout | None,
+              controller: CornerLQR | None, engine: str, threads: int | None,
+              batch: bool = False) -> list[CornerResult]:
+    """Experiments ``(designs[e], seeds[e])`` with a common plant and controller."""
+    if engine not in ENGINES:
+        raise CubliError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    designs = [_as_corner_design(d) for d in designs]
     layout = ImuLayout() if layout is None else layout
     cparams = params if controller_params is None else controller_params
-    fs = design.fs if design is not None else settings.fs
-    sched = _Schedule.build(design, settings, fs)
-    n = sched.r_all.shape[0]
-
-    ctrl, balance = _balancing_controller(params, cparams, settings, fs)
+    rates = sorted({d.fs if d is not None else settings.fs for d in designs})
+    if len(rates) > 1:
+        raise CubliError(f"simulate_corner_batch: all designs must share fs, got {rates} Hz")
+    fs = rates[0]
+    scheds = [_Schedule.build(d, settings, fs) for d in designs]
+    ctrl, balance = _balancing_controller(params, cparams, settings, fs, controller)
     est = TiltEstimator.from_layout(layout)
-    noise = _CornerNoise.draw(np.random.default_rng(seed), n, layout, settings)
     phi_eq = corner_equilibrium(params)
     phi_init = phi_eq + np.radians([0.0, *settings.initial_offset_deg])
     x0 = state_from_euler(phi_init, omega_w=settings.initial_omega_w)
-    trace = _run_loop(params, ctrl, est, layout, settings, sched.r_all, noise, x0, fs,
-                      np.asarray(balance["integrator_start"]))
-    realizations, truth, imu, info = _split_segments(trace, sched, design is not None, fs)
+    xi0 = np.asarray(balance["integrator_start"])
+    rho = balance.pop("plant_loop_radius")
+    if engine == "numba":
+        traces = _run_loops_compiled(params, ctrl, est, layout, settings,
+                                     [s.r_all for s in scheds], seeds, x0, fs, xi0, threads,
+                                     batch)
+    else:
+        traces = []
+        for e, (s, seed) in enumerate(zip(scheds, seeds, strict=True)):
+            noise = _CornerNoise.draw(np.random.default_rng(seed), s.r_all.shape[0], layout,
+                                      settings)
+            try:
+                traces.append(_run_loop(params, ctrl, est, layout, settings, s.r_all, noise,
+                                        x0, fs, xi0))
+            except CubliError as exc:
+                if not batch:
+                    raise
+                raise CubliError(f"experiment {e} (seed {seeds[e]}): {exc}") from None
+    out = []
+    for d, s, seed, trace in zip(designs, scheds, seeds, traces, strict=True):
+        realizations, truth, imu, info = _split_segments(trace, s, d is not None, fs)
+        md = _corner_metadata(params, cparams, settings, int(seed), ctrl, dict(balance), rho,
+                              phi_eq, trace, est, s, fs)
+        if engine != "numpy":  # the reference engine's metadata stay as they always were
+            md["engine"] = engine
+        out.append(CornerResult(fs, d, realizations, truth, imu, info, layout, md))
+    return out
 
-    metadata = {
+
+def _corner_metadata(params: CornerParams, cparams: CornerParams, settings: CornerSettings,
+                     seed: int, ctrl: CornerLQR, balance: dict, rho: float,
+                     phi_eq: np.ndarray, trace: _CornerTrace, est: TiltEstimator,
+                     sched: _Schedule, fs: float) -> dict:
+    """The JSON-friendly metadata of one corner run."""
+    return {
         "mode": "corner",
-        "seed": int(seed),
+        "seed": seed,
         "settings": dataclasses.asdict(settings),
         "params": params.as_dict(),
         "controller_params": cparams.as_dict(),
         "controller": {"K": ctrl.K.tolist(), "K_i": ctrl.K_i.tolist(), "fs": fs,
                        "integrator": ctrl.integrator,
                        "closed_loop_poles_abs_max": float(np.abs(ctrl.closed_loop_poles).max()),
-                       "plant_loop_radius": balance.pop("plant_loop_radius")},
+                       "plant_loop_radius": rho},
         "balance_point": balance,
         "equilibrium_deg": np.degrees(phi_eq).tolist(),
         "controller_equilibrium_deg": np.degrees(ctrl.phi0).tolist(),
         "max_tilt_deg": trace.max_tilt,
-        "saturated_fraction": trace.n_sat / n,
+        "saturated_fraction": trace.n_sat / sched.r_all.shape[0],
         "tilt_noise_gain": est.noise_gain,
         "samples_lead_in": sched.n_lead,
     }
-    return CornerResult(fs, design, realizations, truth, imu, info, layout, metadata)
 
 
 def _balancing_controller(params: CornerParams, cparams: CornerParams,
-                          settings: CornerSettings, fs: float) -> tuple[CornerLQR, dict]:
+                          settings: CornerSettings, fs: float,
+                          controller: CornerLQR | None = None) -> tuple[CornerLQR, dict]:
     """The corner LQR of ``cparams``, refused unless it stabilises ``params``, and how it
     regulates the balance point (the ``balance_point`` metadata, JSON-friendly).
 
@@ -276,7 +396,13 @@ def _balancing_controller(params: CornerParams, cparams: CornerParams,
     it (so the run begins as after a long balancing, not with a jump of current).
     """
     sp = None if settings.setpoint_deg is None else np.radians(settings.setpoint_deg)
-    ctrl = lqr_corner(cparams, fs, integrator=settings.integrator, setpoint=sp)
+    if controller is None:
+        ctrl = lqr_corner(cparams, fs, integrator=settings.integrator, setpoint=sp)
+    elif abs(controller.fs - fs) > 1e-9 * fs:
+        raise CubliError(f"the controller runs at {controller.fs:g} Hz, the run at {fs:g} Hz "
+                         "(the design's rate): design the controller at the run's rate")
+    else:
+        ctrl, sp = controller, None
     rho = check_stabilises(params, ctrl)
     offset = _wrap(corner_equilibrium(params)[1:] - ctrl.phi0[1:])
     xi0 = np.zeros(3)
@@ -354,10 +480,14 @@ class _CornerNoise:
              settings: CornerSettings) -> _CornerNoise:
         """Draw the noise of ``n`` samples (in this order: acc, gyro, wheel, input)."""
         n_imu = layout.n
-        noise_acc = rng.standard_normal((n, n_imu, 3)) * settings.acc_noise
-        noise_gyro = rng.standard_normal((n, n_imu, 3)) * settings.gyro_noise
-        noise_ww = rng.standard_normal((n, 3)) * settings.wheel_noise
-        noise_u = rng.standard_normal((n, 3)) * settings.input_noise
+        noise_acc = rng.standard_normal((n, n_imu, 3))
+        noise_acc *= settings.acc_noise  # in place: the same values, no second array
+        noise_gyro = rng.standard_normal((n, n_imu, 3))
+        noise_gyro *= settings.gyro_noise
+        noise_ww = rng.standard_normal((n, 3))
+        noise_ww *= settings.wheel_noise
+        noise_u = rng.standard_normal((n, 3))
+        noise_u *= settings.input_noise
         acc_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.acc_bias))
         gyro_bias_s = np.einsum("nji,j->ni", layout.rotations, np.asarray(settings.gyro_bias))
         return cls(noise_acc, noise_gyro, noise_ww, noise_u, acc_bias_s, gyro_bias_s)
@@ -416,10 +546,7 @@ def _run_loop(params: CornerParams, ctrl: CornerLQR, est: TiltEstimator, layout:
         tilt = math.degrees(math.acos(min(1.0, max(-1.0, cos_tilt))))
         max_tilt = max(max_tilt, tilt)
         if cos_tilt < cos_fall:
-            raise CubliError(
-                f"corner simulation: the Cubli fell (tilt {tilt:.1f} deg at t = {k * T:.2f} s); "
-                "reduce the excitation amplitude or the initial offset"
-            )
+            raise _fall_error(tilt, k * T)
         dwh, _ = accelerations(g_b, wh, ww, u_applied, params)
         acc = simulate_accelerometers(R, wh, dwh, layout, params.g0) + acc_bias_s + noise_acc[k]
         gyro = simulate_gyros(wh, layout) + gyro_bias_s + noise_gyro[k]
@@ -443,6 +570,54 @@ def _run_loop(params: CornerParams, ctrl: CornerLQR, est: TiltEstimator, layout:
         u_applied = u_sat + noise_u[k]
         x = rk4_step_fast(x, u_applied, params, T, settings.substeps, fast)
     return _CornerTrace(log, log_tilt, true_x, imu_acc, imu_gyro, max_tilt, n_sat)
+
+
+def _fall_error(tilt: float, t: float) -> CubliError:
+    """The error of a fall at tilt ``tilt`` [deg], time ``t`` [s]."""
+    return CubliError(f"corner simulation: the Cubli fell (tilt {tilt:.1f} deg at "
+                      f"t = {t:.2f} s); reduce the excitation amplitude or the initial offset")
+
+
+def _run_loops_compiled(params: CornerParams, ctrl: CornerLQR, est: TiltEstimator,
+                        layout: ImuLayout, settings: CornerSettings, refs: list[np.ndarray],
+                        seeds: list, x0: np.ndarray, fs: float, xi0: np.ndarray,
+                        threads: int | None, batch: bool) -> list[_CornerTrace]:
+    """:func:`_run_loop` of every experiment (references ``refs[e]``, the noise of
+    ``seeds[e]``) by the compiled engine (:mod:`cubli_sysid.corner.fastsim`); a fall raises
+    the same error (naming the experiment and its seed in a ``batch``).
+
+    Each experiment's noise is drawn in the thread that runs its loop, just before it
+    (numpy's generators release the GIL while they fill), and freed after it.
+    """
+    from cubli_sysid.corner import fastsim  # imports numba: only when asked for
+
+    plant = np.concatenate([params.Theta.ravel(), params.Theta_hat_inv.ravel(), params.Theta_w,
+                            params.K_m, params.C_w, params.c])
+    const = fastsim.LoopConstants(
+        plant, float(params.g0), float(params.i_max), layout.positions, layout.rotations,
+        est.X_hat[:, 0], params.c / np.linalg.norm(params.c),
+        math.cos(math.radians(settings.fall_angle_deg)), ctrl.K, ctrl.K_i,
+        bool(ctrl.integrator), ctrl.phi0[1:], 1.0 / fs, settings.substeps, settings.tau_c)
+
+    def run(e: int) -> fastsim.LoopOutput:
+        z = _CornerNoise.draw(np.random.default_rng(seeds[e]), refs[e].shape[0], layout,
+                              settings)
+        job = fastsim.LoopInput(x0, xi0, refs[e], z.acc, z.gyro, z.ww, z.u, z.acc_bias,
+                                z.gyro_bias)
+        return fastsim.run_loop(const, job, settings.log_imu)
+
+    outs = fastsim.map_threads(run, range(len(refs)), threads)
+    traces = []
+    for e, o in enumerate(outs):
+        if o.fell_at >= 0:
+            err = _fall_error(o.fell_tilt, o.fell_at * (1.0 / fs))
+            if batch:
+                err = CubliError(f"experiment {e} (seed {seeds[e]}): {err}")
+            raise err
+        log = {"u": o.u, "omega_h": o.omega_h, "omega_w": o.omega_w}
+        traces.append(_CornerTrace(log, o.tilt, o.true_x, o.imu_acc, o.imu_gyro, o.max_tilt,
+                                   o.n_sat))
+    return traces
 
 
 def _split_segments(

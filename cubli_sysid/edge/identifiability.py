@@ -31,6 +31,11 @@ class Identifiability:
         FRF unchanged (to first order).
     message : str
         Plain-words verdict; names the invariance and what to fix when deficient.
+    relative_std : ndarray or None
+        Where a model gives it (the corner model): ``sqrt(diag((S' S)^-1))`` of the
+        relative sensitivities ``S`` (each element scaled by its rms), the relative std of
+        each parameter for equal relative errors on every element (inf when not
+        identifiable); only the ratios mean something.
     """
 
     names: tuple[str, ...]
@@ -38,6 +43,7 @@ class Identifiability:
     singular_values: np.ndarray
     null_directions: np.ndarray
     message: str
+    relative_std: np.ndarray | None = None
 
     @property
     def identifiable(self) -> bool:

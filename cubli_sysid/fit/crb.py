@@ -38,13 +38,20 @@ def crb_from_covariance(J: np.ndarray, Sigma: np.ndarray,
     ndarray, shape (n, n)
         ``nan`` where the information is singular.
     """
-    W = np.linalg.inv(0.5 * (Sigma + np.conj(np.swapaxes(Sigma, 1, 2))))
-    s = np.broadcast_to(np.asarray(info_scale, dtype=float), (J.shape[0],))
-    info = 2.0 * np.real(np.einsum("f,fia,fij,fjb->ab", s, np.conj(J), W, J))
+    info = information_from_covariance(J, Sigma, info_scale)
     try:
         return np.linalg.inv(info)
     except np.linalg.LinAlgError:
         return np.full(info.shape, np.nan)
+
+
+def information_from_covariance(J: np.ndarray, Sigma: np.ndarray,
+                                info_scale: np.ndarray | float = 1.0) -> np.ndarray:
+    """The Fisher information ``2 sum_k s_k Re J_k^H Sigma_k^-1 J_k`` whose inverse is
+    :func:`crb_from_covariance` (same arguments), shape (n, n)."""
+    W = np.linalg.inv(0.5 * (Sigma + np.conj(np.swapaxes(Sigma, 1, 2))))
+    s = np.broadcast_to(np.asarray(info_scale, dtype=float), (J.shape[0],))
+    return 2.0 * np.real(np.einsum("f,fia,fij,fjb->ab", s, np.conj(J), W, J))
 
 
 def crb_from_frf(J: np.ndarray, S: np.ndarray, N: np.ndarray, dof_total: int) -> np.ndarray:
@@ -64,10 +71,46 @@ def crb_from_frf(J: np.ndarray, S: np.ndarray, N: np.ndarray, dof_total: int) ->
     -------
     ndarray, shape (n, n)
     """
-    m = J.shape[1]
+    Sigma, scale = _frf_covariance(S, N, J.shape[1], dof_total)
+    return crb_from_covariance(J, Sigma, scale)
+
+
+def information_from_frf(J: np.ndarray, S: np.ndarray, N: np.ndarray,
+                         dof_total: int) -> np.ndarray:
+    """The Fisher information whose inverse is :func:`crb_from_frf` (same arguments),
+    ``2 sum_k s Re J_k^H Sigma_k^-1 J_k`` with ``Sigma_k = kappa_k N_k``; for adding the
+    information of independent experiments (a joint fit), where one experiment alone may
+    not determine every parameter (a singular information).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+    """
+    Sigma, scale = _frf_covariance(S, N, J.shape[1], dof_total)
+    return information_from_covariance(J, Sigma, scale)
+
+
+def _frf_covariance(S: np.ndarray, N: np.ndarray, m: int,
+                    dof_total: int) -> tuple[np.ndarray, float]:
+    """``Sigma_k = kappa_k N_k`` (the noise covariance's shape at the total covariance's
+    level, ``kappa_k = tr(N_k^-1 S_k) / m``) and the information scale ``(pm - 1) / pm``."""
     N = 0.5 * (N + np.conj(np.swapaxes(N, 1, 2)))
     kappa = np.real(np.einsum("fii->f", np.linalg.solve(N, S))) / m
-    Sigma = kappa[:, None, None] * N
     pm = float(m * dof_total)
-    scale = (pm - 1.0) / pm if pm > 1 else 1.0
-    return crb_from_covariance(J, Sigma, scale)
+    return kappa[:, None, None] * N, ((pm - 1.0) / pm if pm > 1 else 1.0)
+
+
+def scaled_covariance(variances_from: np.ndarray, correlations_from: np.ndarray) -> np.ndarray:
+    """The covariance with the variances of ``variances_from`` and the correlations of
+    ``correlations_from`` (both (n, n)); a correlation that is not finite counts as 0.
+
+    The realization-level uncertainty: the variances from the scatter of the R
+    realizations (they hold the nonlinear distortions), the correlations from the lines,
+    since an R - 1 dof sample covariance of n > R - 1 parameters is singular and would
+    claim some combinations known exactly.
+    """
+    d = np.sqrt(np.clip(np.diag(variances_from), 0.0, None))
+    dl = np.sqrt(np.clip(np.diag(correlations_from), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = correlations_from / np.outer(dl, dl)
+    return np.outer(d, d) * np.where(np.isfinite(corr), corr, 0.0)

@@ -7,6 +7,7 @@ The fit works on the elements of ``vec(G)`` (column-major, element ``(i, j)`` at
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ import scipy.stats
 
 from cubli_sysid.edge.plant import EDGE_MODEL, TAU_MAX
 from cubli_sysid.errors import CubliError
-from cubli_sysid.fit.crb import crb_from_frf
+from cubli_sysid.fit.crb import crb_from_frf, scaled_covariance
 from cubli_sysid.fit.problem import LOG_RANGE, _Problem, _vec  # noqa: F401 (re-exported)
 from cubli_sysid.fit.result import FitResult, _num
 from cubli_sysid.fit.sml import SMLProblem, resolve_cost, sml_weighting_frf
@@ -118,6 +119,12 @@ def _optimise(prob: _Problem, n_starts: int, seed: int, max_nfev: int,
         starts = [("", x) for x in _starts(prob, n_starts, seed)]
     for i, (label, x0) in enumerate(starts):
         x0 = np.clip(x0, lb, ub)
+        try:
+            prob.params(x0)
+        except CubliError as exc:  # a spread start outside the physical domain
+            runs.append({"start": i, "cost": None, "status": -1, "nfev": 0,
+                         "message": f"skipped: {exc}"})
+            continue
         res = scipy.optimize.least_squares(
             prob.residual, x0, jac=prob.jac, bounds=(lb, ub), method="trf",
             x_scale=1.0, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=max_nfev,
@@ -209,14 +216,7 @@ def _uncertainty(frf: FRFData, prob: _Problem, weighting: Weighting, rows: list[
                                      and nl_ratio > nl_limit) else "lines")
     cov = cov_lines
     if method == "realizations":
-        # variances from the scatter of the R realizations (they hold the distortions),
-        # correlations from the lines: an R - 1 dof sample covariance of n > R - 1
-        # parameters is singular and would claim some combinations known exactly
-        d = np.sqrt(np.clip(np.diag(cov_real), 0.0, None))
-        dl = np.sqrt(np.clip(np.diag(cov_lines), 0.0, None))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            corr = cov_lines / np.outer(dl, dl)
-        cov = np.outer(d, d) * np.where(np.isfinite(corr), corr, 0.0)
+        cov = scaled_covariance(cov_real, cov_lines)  # variances from the realizations
     if method == "realizations" and weighting.key == "noise":
         # the fit removes the part of the error in the span of the Jacobian: its size
         # from the same realization-level covariance, E ||P e||^2 = tr(H cov)
@@ -303,6 +303,21 @@ def _warnings(model: PlantModel, p_hat, std: dict, free: tuple[str, ...],
     return out
 
 
+def _single_threaded(func):
+    """Run ``func`` with the BLAS thread pools limited to one thread: the fit works on
+    many small matrices, for which BLAS threads only cost (seen: 10 times slower on a
+    loaded machine)."""
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            return func(*args, **kwargs)
+
+    return wrapper
+
+
+@_single_threaded
 def fit_frf(
     frf: FRFData,
     start: Any = None,
@@ -426,6 +441,8 @@ def fit_frf(
     message, at_bound = _messages(opt, free_t, len(opt.runs))
     warnings_ = _warnings(model, p_hat, std, free_t, out_names, at_bound, u, uncertainty,
                           weighting, validation, opt.converged)
+    if hasattr(model, "fit_warnings"):  # model-specific (the corner model: C_w)
+        warnings_ += model.fit_warnings(p_hat, std)
     settings = {
         "free": list(free_t),
         "fixed": {k: float(v) for k, v in fixed.items()},

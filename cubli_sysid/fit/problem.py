@@ -55,7 +55,7 @@ class _Problem:
         ref = []
         for n, lin, sc in zip(self.free, self.is_tau, scale, strict=True):
             v = model.value(start, n)
-            ref.append(sc if lin else (v if v > 0 else model.value(model.nominal, n)))
+            ref.append(sc if lin else (v if v != 0 else model.value(model.nominal, n)))
         self.ref = np.array(ref)
         self.n_eval = 0
 
@@ -75,8 +75,10 @@ class _Problem:
     def x_of(self, p) -> np.ndarray:
         v = self.model_.to_vector(p, self.free)
         with np.errstate(divide="ignore"):
+            # log of value / ref: a negative parameter (an off-diagonal inertia) keeps
+            # the sign of its start
             return np.where(self.is_tau, v / self.scale,
-                            np.log(np.maximum(v, 1e-300) / self.ref))
+                            np.log(np.maximum(v / self.ref, 1e-300)))
 
     def dparam_dx(self, p) -> np.ndarray:
         v = self.model_.to_vector(p, self.free)

@@ -131,7 +131,7 @@ class SpectraModel:
         """Covariance of vec(G_hat) of the fitted elements at the model ``Gv`` (ny nu, F),
         from the ``key`` spectra covariance; shape (F, ny nu, ny nu)."""
         M = self._M(Gv)
-        Ce = np.einsum("fia,feab,fjb->feij", M, self.C[key], np.conj(M))
+        Ce = (M[:, None] @ self.C[key]) @ np.conj(np.swapaxes(M, -1, -2))[:, None]
         return self._to_g(Ce)
 
     def cov_derivative(self, Gv: np.ndarray, dGv: np.ndarray, key: str) -> np.ndarray:
@@ -140,7 +140,8 @@ class SpectraModel:
         F = Gv.shape[-1]
         dG = np.moveaxis(dGv.reshape(-1, self.nu, self.ny, F), -1, 1).swapaxes(2, 3)
         dM = np.concatenate([-dG, np.zeros((dG.shape[0], F, self.ny, self.ny))], axis=3)
-        A = np.einsum("nfia,feab,fjb->nfeij", dM, self.C[key], np.conj(M))
+        MH = np.conj(np.swapaxes(M, -1, -2))[:, None]  # (F, 1, nz, ny)
+        A = (dM[:, :, None] @ self.C[key][None]) @ MH[None]  # (n, F, E, ny, ny)
         return self._to_g(A + np.conj(np.swapaxes(A, -1, -2)))
 
 
@@ -203,7 +204,7 @@ class SMLProblem(_Problem):
             dC = np.einsum("nfii->nfi", dC)[..., None] * np.eye(C.shape[-1])
         Linv = np.linalg.inv(np.linalg.cholesky(C))  # (F, m, m)
         r = np.einsum("fij,jf->fi", Linv, self.G_hat - Gv)  # (F, m)
-        X = np.einsum("fij,nfjk,flk->nfil", Linv, dC, np.conj(Linv))
+        X = Linv @ dC @ np.conj(np.swapaxes(Linv, -1, -2))  # L^-1 dC L^-H, (n, F, m, m)
         dr = -np.einsum("fij,njf->nfi", Linv, dG) - np.einsum("nfij,fj->nfi", _phi(X), r)
         J = self.stack(np.swapaxes(dr, 1, 2)).T  # (2 m F, n)
         return J * self.dparam_dx(p)[None, :]

@@ -41,6 +41,7 @@ def fit_summary_table(result: Any) -> ResultSummary:
                      else "-", interval, r["unit"], fmt(r["nominal"]),
                      fmt(100 * r["change"], "+.1f") + " %" if r["change"] is not None else "-"))
     notes = tuple(f"warning: {w}" for w in result.warnings)
-    return ResultSummary(f"Parameter fit ({result.model.name} model, paper eq. 31)", facts,
+    cost = {"sml": "sample ML", "paper": "paper eq. 31"}.get(result.cost_key, result.cost_key)
+    return ResultSummary(f"Parameter fit ({result.model.name} model, {cost})", facts,
                          ("parameter", "value", "std", "rel. std", "95 % interval", "unit",
                           "nominal", "change"), tuple(rows), notes)

@@ -107,7 +107,7 @@ def cost_validation(
             # tr(C_n^-1 S) with the inverse of an M-dof sample covariance has the mean
             # M / (M - ny) tr(C^-1 S): scale the noise trace alike, so that the share is
             # about 0 without distortions
-            M, ny_w = weighting.dof, len(rows)
+            M, ny_w = weighting.dof, len(rows) // max(1, int(frf.nu))  # per experiment
             if M > ny_w:
                 t_noise *= M / (M - ny_w)
         else:

@@ -156,10 +156,14 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
             f"--weight noise: the FRF has P = {P} period(s) per realization, so no noise "
             "covariance; use --weight total"
         )
-    if M_n < ny + 2:
+    # the noise covariance of a multi-input FRF is that of the equation errors of each
+    # experiment (ny / nu outputs) carried through U^-1 (frf.mimo): its estimate needs
+    # the degrees of freedom of an (ny / nu)-square covariance, not of the full one
+    p_w = ny // max(1, int(frf.nu))
+    if M_n < p_w + 2:
         raise CubliError(
-            f"--weight noise: a {ny} x {ny} noise covariance from {M_n} degrees "
-            f"of freedom is too poorly determined (need >= {ny + 2}); fit fewer outputs"
+            f"--weight noise: a {p_w} x {p_w} noise covariance from {M_n} degrees "
+            f"of freedom is too poorly determined (need >= {p_w + 2}); fit fewer outputs"
         )
     C = frf.cov_noise[:, rows][:, :, rows]
     C = 0.5 * (C + np.conj(np.swapaxes(C, 1, 2)))
@@ -178,15 +182,7 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
     Linv = np.linalg.inv(chol)
     Sw = Linv @ S @ np.conj(np.swapaxes(Linv, 1, 2))
     Sw = 0.5 * (Sw + np.conj(np.swapaxes(Sw, 1, 2)))
-    # Var of e^H W e at the truth: tr((W Sigma)^2), estimated without bias from the
-    # complex Wishart moments of S (M_t dof): E tr(X^2) = t2 + t1^2/M, E t1^2 = t1^2 + t2/M
-    a = np.real(np.einsum("fij,fji->f", Sw, Sw))
-    b = np.real(np.einsum("fii->f", Sw)) ** 2
-    if M_t >= 2:
-        line_var = np.clip((a - b / M_t) / (1.0 - 1.0 / M_t**2), 0.0, None)
-        line_var = line_var * (1.0 + 1.0 / M_t)  # plus the scatter of the plug-in E{V}
-    else:
-        line_var = a
+    line_var = _noise_line_var(Sw, ny, M_t)
     rec = frf.quality.get("transient_removal") if isinstance(frf.quality, dict) else None
     lpm = isinstance(rec, dict) and rec.get("method") == "lpm"
     src = "local polynomial:" if lpm else "R (P-1) ="
@@ -196,6 +192,28 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
         else f"noise variance ({src} {M_n} degrees of freedom)"
     )
     return Weighting("noise", desc, M_n, chol, Sw, line_var, note)
+
+
+def _noise_line_var(Sw: np.ndarray, ny: int, M_t: int) -> np.ndarray:
+    """Variance of each line's cost term under the noise weighting, from the whitened
+    total covariances ``Sw`` (F, ny, ny) of ``M_t`` degrees of freedom."""
+    # Var of e^H W e at the truth: tr((W Sigma)^2), estimated without bias from the
+    # complex Wishart moments of S (M_t dof): E tr(X^2) = t2 + t1^2/M, E t1^2 = t1^2 + t2/M
+    a = np.real(np.einsum("fij,fji->f", Sw, Sw))
+    b = np.real(np.einsum("fii->f", Sw)) ** 2
+    if M_t >= 2 and ny <= M_t:
+        line_var = np.clip((a - b / M_t) / (1.0 - 1.0 / M_t**2), 0.0, None)
+        line_var = line_var * (1.0 + 1.0 / M_t)  # plus the scatter of the plug-in E{V}
+    elif M_t >= 1:
+        # more elements than the total covariance has degrees of freedom (a MIMO FRF:
+        # 24 elements, R - 1 = 3): its rank-M_t sample cannot give tr((W S)^2); take the
+        # shape of the noise covariance (W^-1) and the level of the total one,
+        # S = kappa W^-1 with kappa = tr(W S) / ny (E kappa^2 made unbiased), as the CRB
+        kappa2 = (np.real(np.einsum("fii->f", Sw)) / ny) ** 2 / (1.0 + 1.0 / (ny * M_t))
+        line_var = kappa2 * ny * (1.0 + 1.0 / M_t)
+    else:
+        line_var = a
+    return line_var
 
 
 def _check_variances(frf: FRFData, rows: Sequence[int]) -> None:

@@ -15,7 +15,7 @@ from cubli_sysid.frf.estimator import (
     realization_spectra,
 )
 from cubli_sysid.frf.lpm import LPMSpectra, lpm_spectra, transient_summary
-from cubli_sysid.frf.mimo import mimo_frf_from_spectra, mimo_summary, period_mean_weights
+from cubli_sysid.frf.mimo import mimo_frf_from_lpm, mimo_frf_from_spectra, mimo_lpm, mimo_summary
 
 __all__ = [
     "OUTPUTS_DEFAULT",
@@ -37,5 +37,6 @@ __all__ = [
     "noise_dof",
     "mimo_frf_from_spectra",
     "mimo_summary",
-    "period_mean_weights",
+    "mimo_frf_from_lpm",
+    "mimo_lpm",
 ]

@@ -262,15 +262,19 @@ def lpm_realization_spectra(
     Xn = np.empty((nz, F, setup.idx.shape[1]), dtype=complex)
     Xd = np.empty((P, nz, det.size), dtype=complex) if want_det else None
     Xp = np.empty((nz, P, F), dtype=complex) if period_out is not None else None
+    F = design.lines.size
+    both = np.concatenate([design.lines, det]) if want_det else design.lines
     for j, s in enumerate(signals):  # one signal at a time (peak memory)
         x = _checked_signal(design, realization, s, index)[:need]
         Xc[j], Xn[j] = setup.bins(x)
-        if want_det:
-            Xd[:, j] = period_spectra(x, N, det, skip=Pt, periods=P)
-        if Xp is not None:
-            Xp[j] = period_spectra(x, N, design.lines, skip=Pt, periods=P)
-        if use_ref and s == reference and Rk is None:
-            Rk = period_spectra(x, N, design.lines, skip=Pt, periods=P).mean(axis=0)
+        if want_det or Xp is not None or (use_ref and s == reference and Rk is None):
+            Xj = period_spectra(x, N, both, skip=Pt, periods=P)  # one FFT for all lines
+            if want_det:
+                Xd[:, j] = Xj[:, F:]
+            if Xp is not None:
+                Xp[j] = Xj[:, :F]
+            if use_ref and s == reference and Rk is None:
+                Rk = Xj[:, :F].mean(axis=0)
         del x
     if use_ref and Rk is None:
         Rk = period_spectra(np.asarray(realization[reference], dtype=float)[:need], N,

@@ -180,8 +180,12 @@ class LPMSetup:
         if x.shape[-1] < L:
             raise CubliError(f"signal of {x.shape[-1]} samples is shorter than "
                              f"{self.total_periods} periods of {self.N} samples")
-        X = np.fft.rfft(x[..., :L], axis=-1) * (2.0 / L)
-        return X[..., self.centre], X[..., self.idx]
+        from cubli_sysid.frf.banddft import dft_bins
+
+        # the band's bins only (the record's whole FFT costs 2-3 x more)
+        X = dft_bins(x[..., :L], np.concatenate([self.centre[:, None], self.idx], axis=1))
+        X *= 2.0 / L
+        return X[..., 0], X[..., 1:]
 
     def solve(self, Xc: np.ndarray, Xn: np.ndarray) -> LPMSpectra:
         """The LPM from the excited bins ``Xc`` (nz, F) and neighbours ``Xn`` (nz, F, 2 n)

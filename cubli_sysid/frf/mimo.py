@@ -19,12 +19,23 @@ DFT of period ``p`` (amplitude scaling of :func:`~cubli_sysid.frf.estimator.peri
 * Total covariance from the realization scatter: ``dG^[r] = M (Z_al^[r] - Z_R) U_R^-1``
   with ``M = [-G, I]`` (first order), ``cov_total = sum_r vec dG^[r] vec dG^[r]^H /
   (R (R - 1))``.
-* Noise covariance from the period scatter through the same inverse: ``C_e^[r] = sum_p
-  (Z_e^[r,p] - Z_e^[r]) (...)^H / (P (P - 1))`` of each experiment (experiments are
-  independent), ``B_re = kron(H^[r][e, :]^T, M)`` with ``H^[r] = Q^[r] U_R^-1`` (about
-  ``(U^[r])^-1``), ``cov_noise = sum_r sum_e B_re C_e^[r] B_re^H / R^2``; by default
-  rescaled for the plant's transient, which correlates neighbouring periods in closed
-  loop (:func:`period_mean_weights`, :func:`_noise`).
+* Noise covariance from the covariances ``C_e^[r]`` of each experiment's mean spectra
+  (experiments are independent) through the same inverse: ``B_re = kron(H^[r][e, :]^T,
+  M)`` with ``H^[r] = Q^[r] U_R^-1`` (about ``(U^[r])^-1``), ``cov_noise = sum_r sum_e
+  B_re C_e^[r] B_re^H / R^2``.
+
+Two estimates of the mean spectra and their ``C_e^[r]``:
+
+* the local polynomial method of each experiment's whole record (:func:`mimo_lpm`, the
+  default ``transient="lpm"``): the MIMO robust LPM (Pintelon, Vandersteen, Schoukens,
+  Rolain, MSSP 25(8), 2011, as Pintelon & Schoukens ch. 7): the transient and the leakage
+  of non-periodic components are removed at each line and ``C_e^[r]`` comes from the
+  residuals at the neighbour bins, with the FRF transported to the line
+  (:func:`frf_at_bins`);
+* the period means and eq. (27)'s period scatter, ``C_e^[r] = sum_p (Z_e^[r,p] -
+  Z_e^[r]) (...)^H / (P (P - 1))`` (:func:`mimo_frf_from_spectra`, ``transient="skip"``),
+  which assumes independent periods: in closed loop the non-periodic wander of a slow
+  mode (the wheels) correlates them, and it overstates the noise there.
 
 vec is column-major: element (i, j) of G at ``i + ny j``.
 """
@@ -37,6 +48,7 @@ import numpy as np
 
 from cubli_sysid.errors import CubliError
 from cubli_sysid.frf.data import FRFData
+from cubli_sysid.frf.lpm import LPM_DEGREE, LPMSpectra, lpm_setup, transient_summary
 
 #: Condition number of U above which :func:`mimo_frf_from_spectra` refuses a line.
 COND_REFUSE = 1e6
@@ -108,9 +120,9 @@ def mimo_frf_from_spectra(
     outputs: Sequence[str],
     reference: np.ndarray | None = None,
     quality: dict | None = None,
-    noise_lag: int = 1,
 ) -> FRFData:
-    """The robust MIMO FRF (module docstring) from period spectra.
+    """The robust MIMO FRF (module docstring) from period spectra, with the noise
+    covariance of eq. (27) (independent periods: ``transient="skip"``).
 
     Parameters
     ----------
@@ -130,13 +142,7 @@ def mimo_frf_from_spectra(
         period means (alignment with the inputs themselves).
     quality : dict, optional
         Copied into the result; it gains ``cond_U`` (per line, the largest condition
-        number of ``U^[r]`` over realizations), ``cond_U_R`` (of ``U_R``), ``noise_lag``
-        and warnings.
-    noise_lag : {1, 0}
-        1 (default, with at least 3 periods): the covariance of each period mean allows
-        errors correlated between neighbouring periods (:func:`period_mean_weights`),
-        which a closed loop around a plant with slow modes (the wheels) produces; 0, or
-        fewer than 3 periods: independent periods, eq. (27).
+        number of ``U^[r]`` over realizations), ``cond_U_R`` (of ``U_R``) and warnings.
 
     Returns
     -------
@@ -153,21 +159,232 @@ def mimo_frf_from_spectra(
         singular (condition number above :data:`COND_REFUSE`).
     """
     Z = np.asarray(Z, dtype=complex)
-    inputs, outputs = tuple(inputs), tuple(outputs)
     R, E, P, nz, F = Z.shape
-    nu, ny = len(inputs), len(outputs)
-    if nu + ny != nz or E != nu:
-        raise CubliError(f"spectra of {nz} signals in {E} experiments for {nu} inputs and "
-                         f"{ny} outputs (need nu + ny signals and nu experiments)")
+    _check_shapes(nz, E, inputs, outputs)
     if P < 2:
         raise CubliError(f"{P} period per experiment: the noise covariance needs at least 2 "
                          "periods (too few periods)")
+    Zm = Z.mean(axis=2)  # (R, E, nz, F)
+    dp = Z - Zm[:, :, None]
+    C = np.einsum("repaf,repbf->refab", dp, np.conj(dp)) / (P * (P - 1))  # eq. (27)
+    return _mimo_frf(Zm, C, fs, N, lines, inputs, outputs, reference, dict(quality or {}),
+                     periods=P)
+
+
+def lpm_experiments(x: np.ndarray, N: int, lines: np.ndarray, total_periods: int,
+                    degree: int = LPM_DEGREE, half_width: int | None = None,
+                    G: np.ndarray | None = None) -> list[list[LPMSpectra]]:
+    """The local polynomial method of every experiment's whole record
+    (:mod:`cubli_sysid.frf.lpm`), optionally with the FRF transported to each excited line.
+
+    Parameters
+    ----------
+    x : ndarray (R, E, nz, L)
+        The signals of every experiment (the nu inputs first), at least
+        ``total_periods N`` samples from the first sample of its first (transient) period.
+    N : int
+        Samples per period.
+    lines : ndarray of int (F,)
+        Excited bins of one period.
+    total_periods : int
+        Periods of each record used, transient periods included.
+    degree, half_width : int
+        Of the local polynomial (:func:`cubli_sysid.frf.lpm.lpm_setup`).
+    G : ndarray (F, ny, nu), complex, optional
+        An estimate of the FRF at the excited lines. Given, the outputs at the neighbour
+        bins of line k are first moved to line k's FRF, ``Y(b) - (G(b) - G(k)) U(b)``
+        with ``G(b)`` interpolated between the lines (:func:`frf_at_bins`), before the
+        polynomial fit (see :func:`mimo_lpm`).
+
+    Returns
+    -------
+    list of list of LPMSpectra
+        ``[r][e]``: transient-corrected period-mean spectra (nz, F) and their noise
+        covariance (F, nz, nz), not aligned.
+    """
+    setup = lpm_setup(lines, N, total_periods, degree, half_width)
+    Xc, Xn = setup.bins(np.asarray(x, dtype=float))  # (R, E, nz, F), (R, E, nz, F, 2n)
+    if G is not None:
+        nu = G.shape[2]
+        dG = frf_at_bins(G, lines, setup.idx / float(total_periods)) - G[:, :, :, None]
+        Xn = Xn.copy()
+        Xn[:, :, nu:] -= np.einsum("fijb,rejfb->reifb", dG, Xn[:, :, :nu])
+    return [[setup.solve(Xc[r, e], Xn[r, e]) for e in range(Xc.shape[1])]
+            for r in range(Xc.shape[0])]
+
+
+def frf_at_bins(G: np.ndarray, lines: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """The FRF between the excited lines: ``k G(k)`` interpolated by the parabola through
+    the three nearest lines (exact for ``a/k + b + c k``: an integrator, a constant and a
+    differentiator; the neighbour bins of a line lie within one line of it).
+
+    Parameters
+    ----------
+    G : ndarray (F, ny, nu), complex
+        At the excited bins ``lines``.
+    lines : ndarray of int (F,)
+        Excited bins of one period.
+    k : ndarray (F, B)
+        Where (in bins of one period, fractional) to evaluate, row i near line i.
+
+    Returns
+    -------
+    ndarray (F, ny, nu, B), complex
+        With fewer than 3 lines the parabola drops to a line (2) or a constant (1).
+    """
+    lines = np.asarray(lines, dtype=float)
+    F = lines.size
+    m = min(F, 3)
+    start = np.clip(np.arange(F) - m // 2, 0, F - m)  # nodes start .. start + m - 1
+    nodes = start[:, None] + np.arange(m)[None, :]  # (F, m)
+    xn = lines[nodes]  # (F, m)
+    w = np.ones(k.shape + (m,))  # Lagrange weights (F, B, m)
+    for j in range(m):
+        for i in range(m):
+            if i != j:
+                w[..., j] *= (k - xn[:, None, i]) / (xn[:, None, j] - xn[:, None, i])
+    kG = (lines[:, None, None] * G)[nodes]  # (F, m, ny, nu)
+    return np.einsum("fbm,fmij->fijb", w, kG) / k[:, None, None, :]
+
+
+def mimo_frf_from_lpm(
+    spectra: Sequence[Sequence[LPMSpectra]],
+    fs: float,
+    N: int,
+    lines: np.ndarray,
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    reference: np.ndarray | None = None,
+    quality: dict | None = None,
+    periods: int = 2,
+    transient_periods: int = 0,
+) -> FRFData:
+    """The robust MIMO FRF (module docstring) from the local polynomial method of every
+    experiment (:func:`lpm_experiments`), the MIMO robust LPM of Pintelon, Vandersteen,
+    Schoukens and Rolain (MSSP 25(8), 2011).
+
+    The transient-corrected spectra take the place of the period means, and their LPM
+    noise covariance ``C_V (1 + q_0)`` the place of eq. (27)'s period scatter; everything
+    else (alignment, ``G``, the total covariance from the realization scatter, the
+    propagation through ``H^[r]``) is as :func:`mimo_frf_from_spectra`.
+
+    Parameters
+    ----------
+    spectra : sequence (R) of sequence (E) of LPMSpectra
+        Signals inputs first, then outputs.
+    fs, N, lines, inputs, outputs, reference, quality
+        As :func:`mimo_frf_from_spectra`.
+    periods : int
+        Periods of each record the LPM analysed, transient periods included
+        (``FRFData.periods``).
+    transient_periods : int
+        Of the design (recorded in ``quality["transient_removal"]``).
+
+    Returns
+    -------
+    FRFData
+        As :func:`mimo_frf_from_spectra`; ``periods`` is the periods each record used
+        (transient included), ``quality["transient_removal"]`` the method, the transient
+        level per signal and the noise degrees of freedom ``R E dof``
+        (:func:`cubli_sysid.frf.lpm.transient_summary` over all experiments).
+    """
+    if not spectra or not spectra[0]:
+        raise CubliError("no experiments to estimate from")
+    Zm = np.array([[s.Z for s in row] for row in spectra])  # (R, E, nz, F)
+    C = np.array([[s.C for s in row] for row in spectra])  # (R, E, F, nz, nz)
+    R, E, nz, F = Zm.shape
+    _check_shapes(nz, E, inputs, outputs)
+    q = dict(quality or {})
+    q["transient_removal"] = transient_summary(
+        [s for row in spectra for s in row], (*inputs, *outputs), method="lpm",
+        periods=int(periods), transient_periods=int(transient_periods))
+    return _mimo_frf(Zm, C, fs, N, lines, inputs, outputs, reference, q,
+                     periods=int(periods))
+
+
+def mimo_lpm(
+    x: np.ndarray,
+    fs: float,
+    N: int,
+    lines: np.ndarray,
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    reference: np.ndarray | None = None,
+    quality: dict | None = None,
+    dropped_periods: int = 0,
+    degree: int = LPM_DEGREE,
+    half_width: int | None = None,
+    transport: bool = True,
+) -> FRFData:
+    """The MIMO FRF by the local polynomial method from the experiments' time records.
+
+    The LPM estimates the noise covariance of the spectra at line k from the neighbour
+    bins, assuming it is the same there. In closed loop it is not where the FRF changes
+    quickly: the currents carry the feedback of the sensor noise, so the outputs' noise
+    holds ``G(b) N_U(b)``, and with ``M = [-G(k), I]`` the neighbours leave
+    ``(G(b) - G(k)) N_U(b)``, which can exceed the output noise itself (the wheel rates,
+    nearly integrators, at the low lines: var_noise 2 to 7 times the scatter of G).
+    With ``transport`` (default) a first LPM gives G; the outputs at the neighbour bins are
+    then moved to line k's FRF, ``Y(b) - (G(b) - G(k)) U(b)`` (:func:`frf_at_bins`), and
+    the LPM is repeated: its residuals are then those of the equation error at line k.
+
+    Parameters
+    ----------
+    x : ndarray (R, E, nz, L)
+        See :func:`lpm_experiments`; the whole record is analysed, ``L // N`` periods.
+    fs, N, lines, inputs, outputs, reference, quality
+        As :func:`mimo_frf_from_spectra`.
+    dropped_periods : int
+        Transient periods of the design dropped before ``x`` (recorded as
+        ``quality["transient_removal"]["dropped_transient_periods"]``; its
+        ``transient_periods``, those in the analysed record, is 0).
+    degree, half_width : int
+        Of the local polynomial.
+    transport : bool
+        Move the neighbour bins to each line's FRF (above).
+
+    Returns
+    -------
+    FRFData
+        As :func:`mimo_frf_from_lpm`; ``quality["transient_removal"]["transport"]`` says
+        whether the FRF was transported.
+    """
+    x = np.asarray(x, dtype=float)
+    Ptot = x.shape[-1] // int(N)
+    x = x[..., :Ptot * int(N)]
+
+    def run(G: np.ndarray | None, q: dict | None) -> FRFData:
+        sp = lpm_experiments(x, N, lines, Ptot, degree, half_width, G=G)
+        return mimo_frf_from_lpm(sp, fs, N, lines, inputs, outputs, reference=reference,
+                                 quality=q, periods=Ptot, transient_periods=0)
+
+    frf = run(None, None if transport else quality)
+    if transport:
+        frf = run(np.transpose(frf.G, (2, 0, 1)), quality)
+    frf.quality["transient_removal"]["transport"] = bool(transport)
+    frf.quality["transient_removal"]["dropped_transient_periods"] = int(dropped_periods)
+    return frf
+
+
+def _check_shapes(nz: int, E: int, inputs: Sequence[str], outputs: Sequence[str]) -> None:
+    nu, ny = len(tuple(inputs)), len(tuple(outputs))
+    if nu + ny != nz or E != nu:
+        raise CubliError(f"spectra of {nz} signals in {E} experiments for {nu} inputs and "
+                         f"{ny} outputs (need nu + ny signals and nu experiments)")
+
+
+def _mimo_frf(Zm: np.ndarray, C: np.ndarray, fs: float, N: int, lines: np.ndarray,
+              inputs: Sequence[str], outputs: Sequence[str], reference: np.ndarray | None,
+              q: dict, periods: int) -> FRFData:
+    """The estimator of the module docstring from the mean spectra of every experiment
+    ``Zm`` (R, E, nz, F) and their noise covariances ``C`` (R, E, F, nz, nz)."""
+    inputs, outputs = tuple(inputs), tuple(outputs)
+    R, E, nz, F = Zm.shape
+    nu, ny = len(inputs), len(outputs)
     lines = np.asarray(lines, dtype=np.int64)
     f = lines * (fs / N)
-    q = dict(quality or {})
     warn_list = list(q.get("warnings", []))
-    Zr = np.moveaxis(Z.mean(axis=2), -1, 1)  # (R, F, E, nz)
-    Zr = np.swapaxes(Zr, -1, -2)  # (R, F, nz, E)
+    Zr = np.transpose(Zm, (0, 3, 2, 1))  # (R, F, nz, E)
     Rk = Zr[:, :, :nu] if reference is None else np.transpose(
         np.asarray(reference, dtype=complex), (0, 3, 2, 1))  # (R, F, nu, E)
     cond_r = condition_numbers(Zr[:, :, :nu])  # (R, F)
@@ -188,16 +405,14 @@ def mimo_frf_from_spectra(
         return np.swapaxes(A, -1, -2).reshape(*A.shape[:-2], -1)
 
     cov_t, C_t = _total(Zal, ZR, M, Uinv, vec)
-    lag = int(noise_lag) if P >= 3 else 0
-    cov_n, C_n = _noise(Z, Q, M, Uinv, lag)
+    cov_n, C_n = _noise(C, Q, M, Uinv)
     var_n = np.real(np.diagonal(cov_n, axis1=1, axis2=2)).reshape(F, nu, ny)
     var_t = np.real(np.diagonal(cov_t, axis1=1, axis2=2)).reshape(F, nu, ny)
-    q["noise_lag"] = lag
     q["cond_U"] = np.max(cond_r, axis=0).tolist()
     q["cond_U_R"] = cond_R.tolist()
     q["warnings"] = warn_list
     return FRFData(
-        fs=float(fs), samples_per_period=int(N), realizations=int(R), periods=int(P),
+        fs=float(fs), samples_per_period=int(N), realizations=int(R), periods=int(periods),
         outputs=outputs, lines=lines, f=f, G=np.transpose(G, (1, 2, 0)),
         var_total=np.transpose(var_t, (2, 1, 0)), var_noise=np.transpose(var_n, (2, 1, 0)),
         cov_total=cov_t, cov_noise=cov_n, U_R=np.transpose(U_R, (1, 2, 0)),
@@ -223,48 +438,6 @@ def _total(Zal: np.ndarray, ZR: np.ndarray, M: np.ndarray, Uinv: np.ndarray,
     return cov, C
 
 
-def period_mean_weights(P: int, lag: int = 1) -> tuple[float, float]:
-    """Weights ``(alpha, beta)`` of ``C = alpha S0 + beta (S1 + S1^H)``, an unbiased
-    estimate of the covariance of the mean of P periods.
-
-    ``S0 = sum_p d_p d_p^H`` and ``S1 = sum_{p<P} d_p d_{p+1}^H`` with ``d_p`` the
-    deviation of period p from the mean. ``lag = 0`` assumes independent periods and
-    gives ``(1 / (P (P - 1)), 0)``, eq. (27). ``lag = 1`` allows period errors correlated
-    with the next period's (any ``Gamma_0 = cov(d_p)``, ``Gamma_1 = cov(d_p, d_p+1)``,
-    nothing beyond): the closed-loop noise makes the open-loop plant's state at each period
-    boundary random, and its transient ``T_p = H (x_p - x_p+1)`` is such an error. It
-    telescopes in the mean (variance ``~ 1/P^2``), while eq. (27) counts it as independent
-    (``~ (P + 1)/P^2``). Needs ``P >= 3``.
-    """
-    if lag == 0 or P < 3:
-        if lag and P < 3:
-            raise CubliError(f"the lag-1 noise covariance needs at least 3 periods, got {P}")
-        return 1.0 / (P * (P - 1)), 0.0
-    Cm = np.eye(P) - 1.0 / P
-    L = np.eye(P, k=1)
-
-    def moments(S: np.ndarray) -> tuple[float, float, float]:
-        M = Cm @ S @ Cm
-        return float(np.trace(M)), float(2 * np.sum(np.diag(M, k=1))), float(np.sum(S)) / P**2
-
-    g0, g1 = moments(np.eye(P)), moments(L + L.T)  # the Gamma_0 and Gamma_1 + Gamma_1^H parts
-    A = np.array([[g0[0], g0[1]], [g1[0], g1[1]]])
-    alpha, beta = np.linalg.solve(A, [g0[2], g1[2]])
-    return float(alpha), float(beta)
-
-
-#: Lines on each side of a line over which the lag-1 correction of the noise covariance is
-#: averaged (:func:`_noise`).
-NOISE_SMOOTHING = 3
-
-
-def _window_sum(v: np.ndarray, w: int) -> np.ndarray:
-    """Sums of ``v`` (F, ...) over the lines ``k - w .. k + w`` (cut at the ends)."""
-    c = np.concatenate([np.zeros((1,) + v.shape[1:]), np.cumsum(v, axis=0)])
-    k = np.arange(v.shape[0])
-    return c[np.minimum(k + w + 1, v.shape[0])] - c[np.maximum(k - w, 0)]
-
-
 def _propagate(C: np.ndarray, H: np.ndarray, M: np.ndarray, R: int) -> np.ndarray:
     """``sum_r sum_e B_re C_e^[r] B_re^H / R^2`` (F, n, n) for C (R, E, F, nz, nz)."""
     E, F = C.shape[1], C.shape[2]
@@ -276,36 +449,14 @@ def _propagate(C: np.ndarray, H: np.ndarray, M: np.ndarray, R: int) -> np.ndarra
     return cov / R**2
 
 
-def _noise(Z: np.ndarray, Q: np.ndarray, M: np.ndarray, Uinv: np.ndarray,
-           lag: int) -> tuple[np.ndarray, np.ndarray]:
-    """Noise covariances from the period scatter: of vec G (F, n, n) through
-    ``H^[r] = Q^[r] U_R^-1`` and of the aligned columns of Z_R (F, E, nz, nz).
-
-    ``lag = 1``: the covariance of vec G of eq. (27)'s independent periods is rescaled,
-    element by element, by ``c = sum_W v_1 / sum_W v_0``: the ratio of the lag-1 estimate
-    (:func:`period_mean_weights`) to eq. (27)'s, both of the element's variance, summed
-    over the ``2 NOISE_SMOOTHING + 1`` lines around each line (the lag-1 estimate alone
-    is unbiased but noisy, and can be negative) and clipped to the range an MA(1) error
-    allows, ``[1/(P+1), (2P-1)/(P-1)]``. The Z columns' covariance stays eq. (27)'s.
-    """
-    R, E, P, nz, F = Z.shape
-    dp = Z - Z.mean(axis=2, keepdims=True)
-    S0 = np.einsum("repaf,repbf->refab", dp, np.conj(dp))  # (R, E, F, nz, nz)
-    C0 = S0 / (P * (P - 1))  # eq. (27): covariance of each period mean
-    H = Q @ Uinv  # (R, F, E, nu)
-    cov = _propagate(C0, H, M, R)
-    Cz = np.einsum("refx,refab->fxab", np.abs(np.swapaxes(Q, 1, 2)) ** 2, C0) / R**2
-    if lag:
-        alpha, beta = period_mean_weights(P, 1)
-        S1 = np.einsum("repaf,repbf->refab", dp[:, :, :-1], np.conj(dp[:, :, 1:]))
-        C1 = alpha * S0 + beta * (S1 + np.conj(np.swapaxes(S1, -1, -2)))
-        v1 = np.real(np.diagonal(_propagate(C1, H, M, R), axis1=1, axis2=2))  # (F, n)
-        v0 = np.real(np.diagonal(cov, axis1=1, axis2=2))
-        smooth = [_window_sum(v, NOISE_SMOOTHING) for v in (v1, v0)]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            c = np.clip(smooth[0] / smooth[1], 1.0 / (P + 1), (2 * P - 1) / (P - 1))
-        c = np.sqrt(np.where(np.isfinite(c), c, 1.0))
-        cov = cov * c[:, :, None] * c[:, None, :]
+def _noise(C: np.ndarray, Q: np.ndarray, M: np.ndarray,
+           Uinv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Noise covariances from the covariances ``C`` (R, E, F, nz, nz) of every
+    experiment's mean spectra: of vec G (F, n, n) through ``H^[r] = Q^[r] U_R^-1`` and of
+    the aligned columns of Z_R (F, E, nz, nz)."""
+    R = C.shape[0]
+    cov = _propagate(C, Q @ Uinv, M, R)
+    Cz = np.einsum("refx,refab->fxab", np.abs(np.swapaxes(Q, 1, 2)) ** 2, C) / R**2
     return cov, Cz
 
 

@@ -40,6 +40,10 @@ CORNER_SCHEMA = "cubli-sysid/corner-experiment"
 def _schema(path: Path) -> str:
     import h5py
 
+    from cubli_sysid.io.h5safe import heaps_ok
+
+    if not heaps_ok(path):
+        return ""
     try:
         with h5py.File(path, "r") as fh:
             s = fh.attrs.get("schema", b"")
@@ -57,8 +61,10 @@ def is_corner_file(path: str | Path) -> bool:
 def _has_design3d(path: str | Path) -> bool:
     import h5py
 
+    from cubli_sysid.io.h5safe import heaps_ok
+
     p = Path(path)
-    if not p.is_file():
+    if not p.is_file() or not heaps_ok(p):
         return False
     try:
         with h5py.File(p, "r") as fh:
@@ -435,24 +441,67 @@ def estimate_corner_frf(
     inputs: Sequence[str] = CORNER_INPUTS,
     outputs: Sequence[str] = CORNER_OUTPUTS,
     references: Sequence[str] | None = CORNER_REFERENCES,
+    transient: str = "lpm",
 ) -> FRFData:
-    """The MIMO FRF ``inputs -> outputs`` of cut experiments
-    (:func:`cubli_sysid.frf.mimo.mimo_frf_from_spectra`), with the transient check,
-    detection-line levels and the summary in ``quality``."""
+    """The MIMO FRF ``inputs -> outputs`` of cut experiments, with the transient check,
+    detection-line levels and the summary in ``quality``.
+
+    The design's transient periods are dropped. ``transient="lpm"`` (default): the
+    steady-state periods of every experiment through the local polynomial method with the
+    FRF transported to each line (:func:`cubli_sysid.frf.mimo.mimo_lpm`: the residual
+    transient and the leakage of the slow wander removed, the noise covariance from the
+    neighbour bins); ``"skip"``: the period scatter of eq. (27)
+    (:func:`cubli_sysid.frf.mimo.mimo_frf_from_spectra`)."""
     from dataclasses import replace
 
-    from cubli_sysid.frf.estimator import detection_from_spectra
-    from cubli_sysid.frf.mimo import mimo_frf_from_spectra, mimo_summary
-    from cubli_sysid.io.segmentation import TRANSIENT_THRESHOLD, transient_from_spectra
+    from cubli_sysid.frf.estimator import TRANSIENT, detection_from_spectra
+    from cubli_sysid.frf.mimo import mimo_summary
 
     d = exps.design
     inputs, outputs = tuple(inputs), tuple(outputs)
     if len(inputs) != d.inputs:
         raise CubliError(f"{len(inputs)} inputs named for a design with {d.inputs}")
+    if transient not in TRANSIENT:
+        raise CubliError(f"--transient: unknown method {transient!r}; choose "
+                         f"{', '.join(TRANSIENT)}")
     signals = (*inputs, *outputs)
     Z, Rk, Xd = experiment_spectra(d, exps.experiments, signals, references)
     q = dict(exps.quality)
     q["warnings"] = list(q.get("warnings", []))
+    if transient == "lpm":
+        frf = _corner_lpm(d, exps.experiments, signals, Rk, q)
+    else:
+        frf = _corner_skip(d, Z, signals, Rk, q)
+    if Xd is not None:
+        R, E, P, ns, D = Xd.shape
+        det = detection_from_spectra(Xd.reshape(R * E, P, ns, D), d.fs, d.samples_per_period,
+                                     d.detection_lines, signals)
+        frf = replace(frf, detection=det)
+    frf.quality["summary"] = mimo_summary(frf)
+    return frf
+
+
+def _corner_lpm(d: OrthogonalDesign, experiments: list[list[dict]], signals: tuple,
+                Rk: np.ndarray, q: dict) -> FRFData:
+    """The LPM branch of :func:`estimate_corner_frf` (signals already checked finite)."""
+    from cubli_sysid.frf.mimo import mimo_lpm
+
+    N, Pt = d.samples_per_period, d.transient_periods
+    x = np.array([[np.stack([np.asarray(sig[n], dtype=float)[Pt * N:(Pt + d.periods) * N]
+                             for n in signals]) for sig in row]
+                  for row in experiments])  # (R, E, nz, P N): the steady-state periods
+    return mimo_lpm(x, d.fs, d.samples_per_period, d.lines, signals[:d.inputs],
+                    signals[d.inputs:], reference=Rk, quality=q,
+                    dropped_periods=d.transient_periods)
+
+
+def _corner_skip(d: OrthogonalDesign, Z: np.ndarray, signals: tuple, Rk: np.ndarray,
+                 q: dict) -> FRFData:
+    """The period-scatter branch of :func:`estimate_corner_frf`, with the residual-transient
+    check of every experiment."""
+    from cubli_sysid.frf.mimo import mimo_frf_from_spectra
+    from cubli_sysid.io.segmentation import TRANSIENT_THRESHOLD, transient_from_spectra
+
     q["transient"], q["transient_threshold"] = [], TRANSIENT_THRESHOLD
     for r in range(d.realizations):
         for e in range(d.experiments):
@@ -464,15 +513,8 @@ def estimate_corner_frf(
                     f"realization {r}, experiment {e}: residual transient in {worst} "
                     f"(statistic {tc[worst]:.1f}, ~1 expected); more transient periods are "
                     "advisable")
-    frf = mimo_frf_from_spectra(Z, d.fs, d.samples_per_period, d.lines, inputs, outputs,
-                                reference=Rk, quality=q)
-    if Xd is not None:
-        R, E, P, ns, D = Xd.shape
-        det = detection_from_spectra(Xd.reshape(R * E, P, ns, D), d.fs, d.samples_per_period,
-                                     d.detection_lines, signals)
-        frf = replace(frf, detection=det)
-    frf.quality["summary"] = mimo_summary(frf)
-    return frf
+    return mimo_frf_from_spectra(Z, d.fs, d.samples_per_period, d.lines, signals[:d.inputs],
+                                 signals[d.inputs:], reference=Rk, quality=q)
 
 
 def estimate_corner_logs(
@@ -481,8 +523,14 @@ def estimate_corner_logs(
     channels=None,  # noqa: ANN001 - ChannelMap or path
     outputs: Sequence[str] | None = None,
     max_dropped: int = 0,
+    transient: str = "lpm",
+    design_out: list | None = None,
 ) -> FRFData:
     """``estimate`` of multi-input logs: corner logs, or already-segmented arrays.
+
+    ``transient`` (``"lpm"`` or ``"skip"``) is that of :func:`estimate_corner_frf`. The
+    design of corner logs is appended to ``design_out`` if given (segmented data have
+    none).
 
     Corner logs (:func:`load_corner_experiments`) give the FRF from ``u1..u3`` to
     ``outputs`` (default :data:`CORNER_OUTPUTS`; the edge's default output names are taken
@@ -497,13 +545,15 @@ def estimate_corner_logs(
     if any(is_segmented_description(p) for p in plist):
         if len(plist) != 1:
             raise CubliError("a segmented-data description is estimated alone (one file)")
-        frf = estimate_segmented(plist[0])
+        frf = estimate_segmented(plist[0], transient=transient)
     else:
         outs = CORNER_OUTPUTS if outputs is None or tuple(outputs) == OUTPUTS_DEFAULT \
             else tuple(outputs)
         exps = load_corner_experiments(plist, design=design, channels=channels, outputs=outs,
                                        max_dropped=max_dropped)
-        frf = estimate_corner_frf(exps, outputs=outs)
+        frf = estimate_corner_frf(exps, outputs=outs, transient=transient)
+        if design_out is not None:
+            design_out.append(exps.design)
     for w in frf.quality.get("warnings", []):
         warnings.warn(w, CubliWarning, stacklevel=2)
     return frf

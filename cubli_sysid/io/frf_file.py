@@ -13,7 +13,9 @@ import numpy as np
 from cubli_sysid import __version__
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.excitation.orthogonal import OrthogonalDesign
 from cubli_sysid.frf.data import DetectionData, FRFData
+from cubli_sysid.io.design3d import write_design3d_group
 from cubli_sysid.io.files import atomic_output
 from cubli_sysid.io.h5safe import _attr, dataset_shape, memory_h5, open_h5, read_array, safe_child
 from cubli_sysid.io.hdf5 import (
@@ -34,15 +36,20 @@ FRF_SCHEMA_VERSIONS = (1, 2)
 
 
 def write_frf(path: str | Path, frf: FRFData, force: bool = False,
-              design: Design | None = None, inputs: Sequence[str | Path] = ()) -> Path:
-    """Write an FRF file: root schema attributes, group ``/frf`` (and ``/design`` if given)."""
+              design: Design | OrthogonalDesign | None = None,
+              inputs: Sequence[str | Path] = ()) -> Path:
+    """Write an FRF file: root schema attributes, group ``/frf``, and the design if given:
+    ``/design`` for a single-input design, ``/design3d`` for a multi-input (orthogonal)
+    one (:func:`cubli_sysid.io.design3d.read_any_design` reads either back)."""
     with atomic_output(path, force=force, inputs=inputs) as tmp:
         with memory_h5(tmp) as fh:
             fh.attrs["schema"] = FRF_SCHEMA
             fh.attrs["schema_version"] = FRF_SCHEMA_VERSION
             fh.attrs["fs"] = frf.fs
             fh.attrs["tool_version"] = __version__
-            if design is not None:
+            if isinstance(design, OrthogonalDesign):
+                write_design3d_group(fh, design)
+            elif design is not None:
                 write_design_group(fh, design)
             g = fh.create_group("frf", track_order=True)
             g.attrs["fs"] = frf.fs

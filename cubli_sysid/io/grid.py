@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cubli_sysid.errors import CubliError
-from cubli_sysid.io.mcap_common import RawSignal
+from cubli_sysid.io.mcap_common import RawSignal, unique_sorted
 
 # --------------------------------------------------------------------------- time base
 
@@ -37,10 +37,19 @@ class Segment:
         return len(next(iter(self.signals.values())))
 
 
-def _circ_phase(t: np.ndarray, T: float) -> float:
-    """Circular mean of ``t mod T`` (grid phase of stamped samples) [s]."""
-    z = np.mean(np.exp(2j * np.pi * t / T))
-    return float(np.angle(z) / (2 * np.pi) * T) % T
+#: Samples per piece of the vectorised sums over a whole log (bounded temporaries).
+PIECE = 1 << 16
+
+
+def _circ_phase(times: list[np.ndarray], T: float) -> float:
+    """Circular mean of ``t mod T`` over the arrays ``times`` (grid phase of stamped
+    samples) [s], summed piece by piece (no complex array of the whole log)."""
+    z, n = 0j, 0
+    for t in times:
+        for a in range(0, t.size, PIECE):
+            z += np.exp((2j * np.pi / T) * t[a:a + PIECE]).sum()
+        n += t.size
+    return float(np.angle(z / max(n, 1)) / (2 * np.pi) * T) % T
 
 
 def _headerless_phase(times: list[np.ndarray], T: float) -> float:
@@ -138,8 +147,9 @@ def place_on_grid(
             facts.setdefault("skipped_segments", []).append(
                 {"t": float(a + log.t_ref * 1e-9), "missing": missing})
             continue
-        ts = {s: log.tt[s][sel[s]] for s in names}
-        vs = {s: log.vals[s][sel[s]] for s in names}
+        whole = {s: bool(sel[s].all()) for s in names}  # one segment: no copies
+        ts = {s: log.tt[s] if whole[s] else log.tt[s][sel[s]] for s in names}
+        vs = {s: log.vals[s] if whole[s] else log.vals[s][sel[s]] for s in names}
         phase, n = _grid_indices(raw, ts, T, facts["jitter"])
         lo = max(int(n[s].min()) for s in names)
         hi = min(int(n[s].max()) for s in names)
@@ -180,7 +190,7 @@ def _check_signals(raw: Mapping[str, RawSignal], fs: float, source: str) -> None
                              f"{(r.t_ns[bad][0] - r.t_ns.min()) * 1e-9:.3f} s after its first "
                              "sample")
     for s in names:  # a log at another rate would otherwise show as drops or duplicates
-        dt = np.diff(np.unique(raw[s].t_ns)) * 1e-9
+        dt = np.diff(unique_sorted(raw[s].t_ns)) * 1e-9
         if dt.size >= 8:
             med = float(np.median(dt))
             if abs(med * fs - 1.0) > 0.02:
@@ -211,18 +221,25 @@ class _SortedLog:
         tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
         vals, fidx = {}, {}
         for s in names:
+            fi = raw[s].file_index
+            if tt[s].size < 2 or bool(np.all(tt[s][1:] >= tt[s][:-1])):  # in order: as is
+                vals[s], fidx[s] = raw[s].values, fi
+                continue
             o = np.argsort(tt[s], kind="stable")
             tt[s] = tt[s][o]
             vals[s] = raw[s].values[o]
-            fi = raw[s].file_index
             fidx[s] = fi[o] if fi is not None else None
         return cls(t_ref, tt, vals, fidx)
 
 
 def _pause_edges(tt: dict[str, np.ndarray], gap: float) -> list[tuple[float, float]]:
     """Time intervals ``(a, b]`` [s] between logging pauses longer than ``gap`` [s]."""
-    pooled = np.sort(np.concatenate(list(tt.values())))
-    breaks = np.flatnonzero(np.diff(pooled) > gap)
+    pooled = np.concatenate(list(tt.values()))
+    pooled.sort()  # in place
+    n = pooled.size - 1  # differences, taken in pieces (no array of them all)
+    breaks = np.concatenate([np.empty(0, np.int64)] + [
+        np.flatnonzero(pooled[a + 1:min(a + PIECE, n) + 1] - pooled[a:min(a + PIECE, n)] > gap)
+        + a for a in range(0, n, PIECE)])
     edges = np.concatenate([[pooled[0] - 1.0], pooled[breaks] + gap / 2, [pooled[-1] + 1.0]])
     return list(zip(edges[:-1], edges[1:], strict=True))
 
@@ -237,7 +254,7 @@ def _grid_indices(raw: Mapping[str, RawSignal], ts: dict[str, np.ndarray], T: fl
     names = list(raw)
     stamped = [s for s in names if not raw[s].headerless]
     if stamped:
-        phase = _circ_phase(np.concatenate([ts[s] for s in stamped]), T)
+        phase = _circ_phase([ts[s] for s in stamped], T)
     else:
         phase = _headerless_phase([ts[s] for s in names], T)
     n: dict[str, np.ndarray] = {}

@@ -45,10 +45,80 @@ def memory_h5(path: str | os.PathLike[str], track_order: bool = True) -> Iterato
 # --------------------------------------------------------------------------- safe reading
 
 
+#: Files up to this size [bytes] have their global heaps checked before HDF5 reads them.
+HEAP_CHECK_MAX_BYTES = 256 * 2**20
+
+
+def check_global_heaps(path: str | Path, max_bytes: int = HEAP_CHECK_MAX_BYTES) -> None:
+    """Refuse a file whose HDF5 global heap (where variable-length strings live) would make
+    the HDF5 library loop forever.
+
+    The library walks a heap collection (signature ``GCOL``, version 1, then its size and
+    objects of a 16-byte header each: index, reference count, reserved, size) by each
+    object's size; a damaged size can land the walk on a free-space object of size 0,
+    which does not advance, and the read of any string attribute then never returns. This
+    walk is the library's own, with that case refused. Files larger than ``max_bytes``
+    are not scanned (their heaps are rarely within reach of a reader's attributes).
+
+    Raises
+    ------
+    CubliError
+        ``FILE: damaged HDF5 global heap at byte N ...``.
+    """
+    import mmap
+
+    p = Path(path)
+    try:
+        st = p.stat()
+        key = (str(p.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+        if key in _HEAPS_CHECKED or not 0 < st.st_size <= max_bytes:
+            return
+        with open(p, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as m:
+            at = m.find(b"GCOL")
+            while at >= 0:
+                _walk_heap(m, at, st.st_size, p)
+                at = m.find(b"GCOL", at + 4)
+        _HEAPS_CHECKED.add(key)  # sniffers and the reader of one command scan a file once
+    except (OSError, ValueError):
+        return  # unreadable: the HDF5 open that follows says so
+
+
+_HEAPS_CHECKED: set[tuple] = set()
+
+
+def heaps_ok(path: str | Path) -> bool:
+    """:func:`check_global_heaps` as a test for file sniffers (False: leave the file to the
+    reader, which refuses it by name)."""
+    try:
+        check_global_heaps(path)
+    except CubliError:
+        return False
+    return True
+
+
+def _walk_heap(m, at: int, size: int, p: Path) -> None:  # noqa: ANN001
+    if at + 16 > size or m[at + 4] != 1:
+        return  # not a version-1 collection header
+    end = min(at + int.from_bytes(m[at + 8:at + 16], "little"), size)
+    q = at + 16
+    while q < end:
+        if q + 16 > end:  # too small for an object header: free space to the end
+            return
+        idx = int.from_bytes(m[q:q + 2], "little")
+        obj = int.from_bytes(m[q + 8:q + 16], "little")
+        need = 16 + ((obj + 7) & ~7) if idx else obj
+        if need == 0:
+            raise CubliError(f"{p}: damaged HDF5 global heap at byte {at} (an object at byte "
+                             f"{q} has size 0, which the HDF5 library would loop on "
+                             "forever); the file is corrupt")
+        q += need
+
+
 @contextlib.contextmanager
 def open_h5(path: str | Path, what: str = "HDF5") -> Iterator[h5py.File]:
     """Open an HDF5 file read-only, turning every failure into a one-line CubliError."""
     p = check_input_file(path, what)
+    check_global_heaps(p)
     try:
         fh = h5py.File(p, "r")
     except OSError as exc:

@@ -45,10 +45,17 @@ SCHEMA_VERSION = 1
 SEED_LIMIT = 2**63
 
 
+#: Most samples :func:`read_experiment` reads from one file, all realizations and signals
+#: together: 2**27 (1 GiB of float64, 7 days of five signals at 50 Hz).
+MAX_EXPERIMENT_ELEMENTS = 2**27
+
+
 #: Most samples one signal of a design may have, all realizations with their transient
-#: periods: ``R N (P_t + P) <= 2**24`` (93 h at 50 Hz). The attributes of a design file
+#: periods: as many as an experiment file of the five edge signals may hold within
+#: :data:`MAX_EXPERIMENT_ELEMENTS`, ``R N (P_t + P) <= 2**27 // 5 = 26 843 545`` (205 MiB
+#: of float64 a signal; 149 h at 50 Hz, 7.5 h at 1 kHz). The attributes of a design file
 #: size the simulation and the spectra, so they are bounded before anything is computed.
-MAX_DESIGN_SAMPLES = 2**24
+MAX_DESIGN_SAMPLES = MAX_EXPERIMENT_ELEMENTS // len(SIGNAL_UNITS)
 
 
 def check_seed(seed: object, what: str = "--seed") -> int:
@@ -121,10 +128,25 @@ def read_design_group(g: h5py.Group) -> Design:
         )
     except CubliError as exc:
         raise CubliError(f"{_where(g)}: {exc}") from None
-    r = read_array(g, "r", ndim=2, shape=(R, N), required=False)
-    if r is not None:
-        ref = design.r()
-        if not np.allclose(r, ref, rtol=0, atol=1e-9 * max(1.0, np.abs(ref).max())):
+    ds = safe_child(g, "r", h5py.Dataset, required=False)
+    if ds is not None:
+        from cubli_sysid.excitation.multisine import multisine
+
+        # the checks of read_array, then /design/r read and compared with design.r() row
+        # by row (no (R, N) array in memory); NaN fails "<="
+        if ds.ndim != 2:
+            raise CubliError(f"{_where(ds)}: expected 2-D data, got shape {ds.shape}")
+        if tuple(ds.shape) != (R, N):
+            raise CubliError(f"{_where(ds)}: expected shape {(R, N)}, got {ds.shape}")
+        if ds.dtype.kind not in "fiu" or ds.dtype.names is not None:
+            raise CubliError(f"{_where(ds)}: expected numeric data, got dtype {ds.dtype}")
+        diff, top = 0.0, 1.0
+        for i in range(R):
+            ref = multisine(design.lines, design.amplitudes, design.phases[i:i + 1], N)[0]
+            d = float(np.max(np.abs(np.asarray(ds[i], dtype=np.float64) - ref)))
+            diff = max(diff, d) if d == d else float("inf")  # NaN: a mismatch
+            top = max(top, float(ref.max()), -float(ref.min()))
+        if not diff <= 1e-9 * top:
             raise CubliError(
                 f"{_where(g)}/r does not match lines, amplitudes and phases of the design"
             )
@@ -264,6 +286,10 @@ def _json_default(o):
 
 def is_experiment_file(path: str | Path) -> bool:
     """True if ``path`` is an HDF5 file with the experiment schema attribute."""
+    from cubli_sysid.io.h5safe import heaps_ok
+
+    if not heaps_ok(path):
+        return False
     try:
         with h5py.File(path, "r") as fh:
             s = fh.attrs.get("schema", b"")
@@ -363,11 +389,6 @@ def read_experiment(
     return Experiment(design, reals, fs, units, metadata)
 
 
-#: Most samples :func:`read_experiment` reads from one file, all realizations and signals
-#: together: 2**27 (1 GiB of float64, 7 days of five signals at 50 Hz).
-MAX_EXPERIMENT_ELEMENTS = 2**27
-
-
 def _check_experiment_size(path: str | Path, rg: h5py.Group, keys: Sequence[str],
                            wanted: Sequence[str] | None) -> None:
     """Refuse, before reading, an experiment whose signals together exceed
@@ -435,7 +456,7 @@ class ExperimentHandle:
     metadata: dict
     keys: tuple[str, ...]
     realizations: tuple[LazyRealization, ...]
-    design_r: np.ndarray | None = None  # /design/r as stored (checked against the design)
+    design_r: np.ndarray | None = None  # (not read: /design/r is checked by the reader)
 
 
 @contextlib.contextmanager
@@ -454,7 +475,6 @@ def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[Experi
     """
     with open_h5(path, "experiment") as fh:
         fs, dg, design, metadata, rg, keys = _experiment_header(fh, path)
-        design_r = read_array(dg, "r", ndim=2, required=False)
         reals = []
         for k in keys:
             if not k.isdigit():
@@ -464,4 +484,4 @@ def open_experiment(path: str | Path, signals: Sequence[str]) -> Iterator[Experi
                 if name not in g:
                     raise CubliError(f"{path}: /realizations/{k}: missing {name!r}")
             reals.append(LazyRealization(g, path, signals))
-        yield ExperimentHandle(design, fs, metadata, tuple(keys), tuple(reals), design_r)
+        yield ExperimentHandle(design, fs, metadata, tuple(keys), tuple(reals))

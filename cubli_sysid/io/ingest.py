@@ -60,6 +60,9 @@ def log_kind(path: str | Path) -> str:
     if hdf:
         if is_experiment_file(p):
             return "experiment"
+        from cubli_sysid.io.h5safe import check_global_heaps
+
+        check_global_heaps(p)  # a heap the HDF5 library would loop on: refused by name
         try:
             with h5py.File(p, "r") as fh:
                 schema = fh.attrs.get("schema", b"")
@@ -617,9 +620,14 @@ def _build_stream(stack: contextlib.ExitStack, plist: list[Path], design, input:
         return None
     N, L, R = dsg.samples_per_period, dsg.samples_per_realization, dsg.realizations
     Pt, P = dsg.transient_periods, dsg.periods
-    h0 = handles[0]
-    per = h0.design_r if h0.design is dsg and h0.design_r is not None else dsg.r()  # (R, N)
-    e_t = (P + Pt) * np.sum(per * per, axis=1)  # (R,)
+    lines = np.asarray(dsg.lines, dtype=np.int64)
+    if lines.size and (lines.min() < 1 or 2 * lines.max() >= N):
+        return None  # (a design validated by the reader has its lines inside the band)
+    # r_full(i) = sum_k A_k sin(2 pi k t / N + phi_ik) over P_t + P periods: its energy and
+    # its inner product with x follow from x's DFT at the lines (no (R, N) array):
+    # <x, r_full(i)> = Im sum_k A_k exp(j phi_ik) conj(X_k), X_k the DFT of x folded.
+    w = dsg.amplitudes[None, :] * np.exp(1j * dsg.phases)  # (R, F)
+    e_t = np.full(R, (P + Pt) * (N / 2) * float(np.sum(dsg.amplitudes ** 2)))
     groups, ncc, gain, spectra = [], [], [], []
     try:
         for p, h in zip(plist, handles, strict=True):
@@ -627,14 +635,15 @@ def _build_stream(stack: contextlib.ExitStack, plist: list[Path], design, input:
                 if any(rz.length(s) != L for s in names):
                     return None
                 x = rz[reference]
-                # <x, r_full(i)> for every i, from x folded onto one period (einsum: no
-                # BLAS threads, which are slow for these sizes on a loaded machine)
-                c = np.einsum("rn,n->r", per, x.reshape(-1, N).sum(axis=0))
+                S = period_spectra(x, N, lines, skip=0, periods=P + Pt)  # (P_t + P, F)
+                c = np.imag(np.einsum("rk,k->r", w, np.conj(S.sum(axis=0)))) * (N / 2)
+                # (einsum: no BLAS threads, which are slow for these sizes on a loaded
+                # machine)
                 e_x = float(np.einsum("i,i->", x, x))
                 ncc.append(c / np.sqrt(e_x * e_t) if e_x > 0 else np.zeros(R))
                 gain.append(c / e_t)
                 groups.append((p, k, rz))
-                spectra.append(period_spectra(x, N, dsg.lines, skip=Pt, periods=P).mean(axis=0))
+                spectra.append(S[Pt:].mean(axis=0))  # the kept periods' mean: R^[r](k)
     except CubliError:
         return None
     ncc_a, gain_a = np.array(ncc), np.array(gain)  # (groups, R)

@@ -21,6 +21,7 @@ length costs nothing.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -339,13 +340,148 @@ def has_field(defs: dict, schema_name: str, name: str) -> bool:
     return md is not None and any(f.name == name for f in md.fields)
 
 
+class _Recorder(_Batch):
+    """A batch of one message that records every length prefix the walk reads."""
+
+    __slots__ = ("log",)
+
+    def __init__(self, buf: np.ndarray, origin: np.ndarray, end: np.ndarray,
+                 order: str) -> None:
+        super().__init__(buf, origin, end, order)
+        self.log: list[tuple[int, str, int]] = []
+
+    def read(self, pos: np.ndarray, typ: str, mask: np.ndarray | None) -> np.ndarray:
+        v = super().read(pos, typ, mask)
+        if mask is None or bool(mask[0]):  # (a masked-off read steers nothing)
+            self.log.append((int(pos[0]), typ, int(v[0])))
+        return v
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Where one message's wanted fields are, and what makes another message share it.
+
+    The walk of a schema over a message depends only on the message's length and on the
+    length prefixes (strings, sequences) it reads: a message of the same length with the
+    same values at the same prefix offsets is walked exactly alike, so its fields are at
+    the same offsets. ``checks``: (offset, type, value) of each prefix the walk read.
+    """
+
+    length: int
+    checks: tuple[tuple[int, str, int], ...]
+    found: dict
+    complex_found: dict
+
+
+class _Fixed:
+    """A walker's results (``found``, ``complex_found``) at a layout's offsets, for ``m``
+    messages of that layout."""
+
+    def __init__(self, layout: _Layout, m: int) -> None:
+        self.found = {k: (t, np.full(m, p, np.int64), None)
+                      for k, (t, p) in layout.found.items()}
+        self.complex_found = {k: (md, np.full(m, p, np.int64), None)
+                              for k, (md, p) in layout.complex_found.items()}
+
+
+#: Layouts learnt per channel (distinct string lengths, sequence sizes); messages of no
+#: learnt layout are walked field by field.
+MAX_LAYOUTS = 8
+
+
+def _learn(buf: np.ndarray, origin: int, end: int, defs: dict, schema_name: str,
+           targets: list[tuple], order: str) -> _Layout:
+    """The layout of the message at ``origin`` (Unsupported as the walk raises it)."""
+    rec = _Recorder(buf, np.array([origin]), np.array([end]), order)
+    w = _Walker(defs, rec, targets)
+    last = w.walk(defs[schema_name], np.zeros(1, dtype=np.int64), None, ())
+    if origin + int(last[0]) > end:
+        raise Unsupported("message shorter than its schema")
+    for _t, _p, mask in [*w.found.values(), *w.complex_found.values()]:
+        if mask is not None and not bool(mask[0]):
+            raise Unsupported("field not present in every message")
+    return _Layout(end - origin, tuple(rec.log),
+                   {k: (t, int(p[0])) for k, (t, p, _m) in w.found.items()},
+                   {k: (md, int(p[0])) for k, (md, p, _m) in w.complex_found.items()})
+
+
+def _matching(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lay: _Layout,
+              order: str) -> np.ndarray:
+    """Which messages share the layout ``lay`` (same length, same prefixes)."""
+    ok = end - origin == lay.length
+    for off, typ, value in lay.checks:
+        if not ok.any():
+            break
+        at = np.where(ok, origin + off, origin)
+        ok &= gather(buf, np.minimum(at, buf.size - PRIMITIVE_SIZES[typ]),
+                     order + _DTYPES[typ]) == value
+    return ok
+
+
+def _evaluate(batch: _Batch, w: Any, lt: np.ndarray, defs: dict,
+              plans: Sequence[tuple]) -> list[tuple]:
+    """``(t_ns, values)`` per plan from a walk's results over ``batch``."""
+    res = []
+    for k, (_fpath, spath) in enumerate(plans):
+        if 2 * k not in w.found:
+            raise Unsupported("field is not a primitive number")
+        v = _values(batch, w.found[2 * k])
+        t = lt.astype(np.int64) if spath is None else _stamp_ns(batch, w, 2 * k + 1, defs)
+        res.append((t, v))
+    return res
+
+
+def _decode_order(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lt: np.ndarray,
+                  defs: dict, schema_name: str, plans: Sequence[tuple], order: str,
+                  layouts: list | None) -> list[tuple]:
+    """The messages of one byte order: those of a known (or newly learnt) layout read at
+    its offsets, the rest walked field by field."""
+    targets: list[tuple] = []
+    for fpath, spath in plans:
+        targets.append(tuple(fpath))
+        targets.append(tuple(spath) if spath is not None else ("\0log_time",))
+    n = origin.size
+    out = [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in plans]
+    rest = np.arange(n)
+    if layouts is not None:
+        k = 0
+        while rest.size and k < MAX_LAYOUTS:
+            if k == len(layouts):  # learn the layout of the first message left
+                layouts.append(_learn(buf, int(origin[rest[0]]), int(end[rest[0]]), defs,
+                                      schema_name, targets, order))
+            ok = _matching(buf, origin[rest], end[rest], layouts[k], order)
+            k += 1
+            if not ok.any():
+                continue
+            idx = rest[ok]
+            batch = _Batch(buf, origin[idx], end[idx], order)
+            got = _evaluate(batch, _Fixed(layouts[k - 1], idx.size), lt[idx], defs, plans)
+            for (t, v), (t2, v2) in zip(out, got, strict=True):
+                t[idx], v[idx] = t2, v2
+            rest = rest[~ok]
+    if rest.size:
+        batch = _Batch(buf, origin[rest], end[rest], order)
+        w = _Walker(defs, batch, targets)
+        last = w.walk(defs[schema_name], np.zeros(rest.size, dtype=np.int64), None, ())
+        if np.any(batch.origin + last > batch.end):
+            raise Unsupported("message shorter than its schema")
+        got = _evaluate(batch, w, lt[rest], defs, plans)
+        for (t, v), (t2, v2) in zip(out, got, strict=True):
+            t[rest], v[rest] = t2, v2
+    return out
+
+
 def decode_cdr(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: np.ndarray,
-               defs: dict, schema_name: str, plans: Sequence[tuple]) -> list[tuple]:
+               defs: dict, schema_name: str, plans: Sequence[tuple],
+               layouts: dict | None = None) -> list[tuple]:
     """``(t_ns, values)`` of every plan for CDR messages ``buf[start[i]:end[i]]``.
 
     ``plans`` are ``(field path, stamp path or None for the log time)``; values are float64
     (unscaled), times int64 ns, in message order. Raises Unsupported (nothing returned) if
-    any message is outside what this decoder verifies.
+    any message is outside what this decoder verifies. ``layouts`` (a dict kept by the
+    caller per schema, across blocks) holds the message layouts learnt so far
+    (:class:`_Layout`): messages of a known layout are read at its offsets, with exactly
+    the values of the field-by-field walk.
     """
     n = start.size
     if np.any(end - start < 4):
@@ -359,21 +495,10 @@ def decode_cdr(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: np
         if not np.any(sel):
             continue
         idx = np.flatnonzero(sel)
-        batch = _Batch(buf, start[idx] + 4, end[idx], order)
-        targets: list[tuple] = []
-        for fpath, spath in plans:
-            targets.append(tuple(fpath))
-            targets.append(tuple(spath) if spath is not None else ("\0log_time",))
-        w = _Walker(defs, batch, targets)
-        last = w.walk(defs[schema_name], np.zeros(idx.size, dtype=np.int64), None, ())
-        if np.any(batch.origin + last > batch.end):
-            raise Unsupported("message shorter than its schema")
-        for k, (_fpath, spath) in enumerate(plans):
-            if 2 * k not in w.found:
-                raise Unsupported("field is not a primitive number")
-            out[k][1][idx] = _values(batch, w.found[2 * k])
-            if spath is None:
-                out[k][0][idx] = log_time[idx].astype(np.int64)
-            else:
-                out[k][0][idx] = _stamp_ns(batch, w, 2 * k + 1, defs)
+        known = None if layouts is None else layouts.setdefault(
+            (order, tuple((tuple(f), None if s is None else tuple(s)) for f, s in plans)), [])
+        got = _decode_order(buf, start[idx] + 4, end[idx], log_time[idx], defs, schema_name,
+                            plans, order, known)
+        for (t, v), (t2, v2) in zip(out, got, strict=True):
+            t[idx], v[idx] = t2, v2
     return out

@@ -10,6 +10,19 @@ import numpy as np
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
+def unique_sorted(a: np.ndarray) -> np.ndarray:
+    """``numpy.unique(a)`` of a 1-D integer array (times, offsets), by a sort and a
+    comparison of neighbours (numpy 2's hash-based ``unique`` takes ~0.4 s for 250 000
+    int64 log times; this ~3 ms)."""
+    s = np.sort(np.asarray(a).ravel())
+    if s.size < 2:
+        return s
+    keep = np.empty(s.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
 def is_mcap(path: str | Path) -> bool:
     """True for a rosbag2 directory or a file starting with the MCAP magic bytes."""
     p = Path(path)

@@ -161,6 +161,8 @@ class BlockDecoder:
         self.compression, self.report = message_compression, report
         self.stock = StockDecoders(fname)
         self.defs: dict[int, Any] = {}
+        #: message layouts learnt per schema (:func:`cubli_sysid.io.mcap_cdr.decode_cdr`)
+        self.layouts: dict[tuple, dict] = {}
         self.auto_log_time: dict[str, bool] = {}
         self.reset()
 
@@ -205,7 +207,8 @@ class BlockDecoder:
                 defs = self._defs(sc)
                 plans = [(c.path, self._stamp_path(c, has_field(defs, sc.name, "header")))
                          for c in chans]
-                res = decode_cdr(buf, start, end, lt, defs, sc.name, plans)
+                res = decode_cdr(buf, start, end, lt, defs, sc.name, plans,
+                                 self.layouts.setdefault((sc.id, sc.name, sc.data), {}))
                 self.report.fast_messages += idx.size
                 return res
             except Unsupported:

@@ -43,20 +43,20 @@ def summary_topics(files: Sequence[Path]) -> set[str] | None:
     """Topics of every channel of ``files`` from their summary sections, without reading a
     message; ``None`` if any file lacks a complete summary (no footer or summary, no
     statistics, or fewer channel records than the statistics count), so a damaged file is
-    still read record by record."""
-    from mcap.reader import make_reader
-
+    still read record by record. The summary is walked vectorised
+    (:func:`cubli_sysid.io.mcap_scan.summary_info`, its chunk index not parsed): a file of
+    many small chunks has a chunk index record per chunk."""
     topics: set[str] = set()
     for f in files:
         try:
-            with open(f, "rb") as fh:
-                summ = make_reader(fh).get_summary()
+            with mapped(f) as buf:
+                info = summary_info(buf, chunks=False)
         except Exception:  # noqa: BLE001 - untrusted bytes: the scan decides
             return None
-        if summ is None or summ.statistics is None or not summ.channels \
-                or len(summ.channels) != summ.statistics.channel_count:
+        if info is None or not info["channels"] \
+                or len(info["channels"]) != info.get("channel_count"):
             return None
-        topics.update(ch.topic for ch in summ.channels.values())
+        topics.update(ch.topic for ch in info["channels"].values())
     return topics
 
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cubli_sysid.io.mcap_common import unique_sorted
+
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 7, 8, 0x0B, 0x0F
 
@@ -230,7 +232,7 @@ def walk_indexed(buf: np.ndarray, start: int, end: int, offsets: np.ndarray, lim
     file's record sequence, whatever the index says. None if the index does not hold up
     (too many gaps, an offset out of range or misaligned): walk without it.
     """
-    offs = np.unique(offsets)
+    offs = unique_sorted(offsets)
     if not offs.size or offs.size > limit or offs[0] < start or offs[-1] > end - 9:
         return None
     ln = gather(buf, offs + 1, "<u8")
@@ -358,6 +360,48 @@ def parse_chunk(mv: memoryview, pos: int, length: int) -> ChunkHeader:
     return ChunkHeader(pos, usize, crc, comp, at, dlen)
 
 
+#: Compression names of :func:`chunk_headers` by code (its ``comp`` array).
+CHUNK_COMPRESSIONS = ("", "zstd", "lz4")
+
+
+def chunk_headers(buf: np.ndarray, pos: np.ndarray, length: np.ndarray) -> dict:
+    """The fixed fields of many Chunk records at once (what :func:`parse_chunk` reads, as
+    arrays): ``usize``, ``crc``, ``comp`` (index into :data:`CHUNK_COMPRESSIONS`),
+    ``data_start``, ``data_length``, and ``regular``: True where the record is consistent,
+    its compression one of :data:`CHUNK_COMPRESSIONS` and its sizes plausible
+    (:func:`check_plausible`). The others are for :func:`parse_chunk` to word."""
+    pos = np.asarray(pos, np.int64)
+    length = np.asarray(length, np.int64)
+    end = pos + 9 + length
+    ok = length >= 40
+    p = np.where(ok, pos, 0)
+    usize = gather(buf, p + 9 + 16, "<u8")
+    crc = gather(buf, p + 9 + 24, "<u4")
+    clen = gather(buf, p + 9 + 28, "<u4").astype(np.int64)
+    ok &= clen <= 4
+    clen = np.where(ok, clen, 0)
+    at = p + 9 + 32
+    ok &= clen <= end - at - 8
+    name = np.zeros(pos.size, np.int64)  # the name's bytes, little-endian
+    for i in range(4):
+        b = buf[np.where(ok & (clen > i), at + i, 0)].astype(np.int64)
+        name |= np.where(clen > i, b << (8 * i), 0)
+    comp = np.full(pos.size, -1, np.int64)
+    for code, cname in enumerate(CHUNK_COMPRESSIONS):
+        key = int.from_bytes(cname.encode(), "little")
+        comp[(clen == len(cname)) & (name == key)] = code
+    ok &= comp >= 0
+    dat = at + clen
+    dlen = gather(buf, np.where(ok, dat, 0), "<u8")
+    ok &= dlen <= np.maximum(end - dat - 8, 0).astype(np.uint64)
+    dlen = np.where(ok, dlen, 0).astype(np.int64)
+    usize = np.where(ok, usize, 0)
+    ok &= (comp != 0) | (usize == dlen.astype(np.uint64))
+    ok &= usize <= (MAX_CHUNK_RATIO * dlen + 65536).astype(np.uint64)
+    return {"usize": usize.astype(np.int64), "crc": crc.astype(np.int64), "comp": comp,
+            "data_start": dat + 8, "data_length": dlen, "regular": ok}
+
+
 # --------------------------------------------------------------------------- decompression
 
 
@@ -426,6 +470,10 @@ def _zstd():  # noqa: ANN202 - a zstandard.ZstdDecompressor
 
         _ZSTD.append(zstandard.ZstdDecompressor())
     return _ZSTD[0]
+
+
+#: The shared zstd decompression context (see :func:`_zstd`).
+zstd_context = _zstd
 
 
 def _raw_pieces(comp: str, data: memoryview, size: int, piece: int) -> Iterator[bytes]:

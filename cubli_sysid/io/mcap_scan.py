@@ -51,6 +51,7 @@ from cubli_sysid.io.mcap_records import (
     SchemaRecord,
     Walk,
     check_plausible,
+    chunk_headers,
     chunk_pieces,
     decompress_whole,
     gather,
@@ -62,6 +63,7 @@ from cubli_sysid.io.mcap_records import (
     record_limit,
     walk_indexed,
     walk_records,
+    zstd_context,
 )
 
 #: Decompressed bytes of small chunks joined into one block.
@@ -255,9 +257,9 @@ def check_header(name: str, buf: np.ndarray) -> None:
 def summary_info(buf: np.ndarray, chunks: bool = True) -> dict | None:
     """The summary section of a complete file: ``schemas``, ``channels`` (records),
     ``chunks`` (chunk offset -> {channel id: message index offset}), ``counts``
-    (statistics: messages per channel) and ``crc`` (``"ok"`` or ``"absent"``); None if the
-    file has no usable summary (no footer, no statistics or chunk index, a summary CRC
-    that fails, or a malformed record in it)."""
+    (statistics: messages per channel), ``channel_count`` (statistics) and ``crc``
+    (``"ok"`` or ``"absent"``); None if the file has no usable summary (no footer, no
+    statistics or chunk index, a summary CRC that fails, or a malformed record in it)."""
     mv = memoryview(buf)
     fpos = buf.size - 8 - 29
     if fpos < 8 or buf[fpos] != OP_FOOTER or bytes(buf[-8:]) != MCAP_MAGIC:
@@ -276,12 +278,13 @@ def summary_info(buf: np.ndarray, chunks: bool = True) -> dict | None:
         got = _chunk_indexes(buf, w)
         if got is None:
             return None
-        out["chunks"] = got
+        out["chunks"], out["listed_offsets"] = got
     try:
         for j in np.flatnonzero(w.op != OP_CHUNK_INDEX).tolist():
             op, pos, ln = int(w.op[j]), int(w.pos[j]), int(w.length[j])
             if op == OP_STATISTICS and ln >= 46:
                 out["counts"] = dict(_u16_map(mv, pos + 9 + 42, pos + 9 + ln))
+                (out["channel_count"],) = struct.unpack_from("<I", mv, pos + 9 + 10)
             elif op == OP_SCHEMA:
                 sc = parse_schema(mv, pos, ln)
                 out["schemas"][sc.id] = sc
@@ -296,12 +299,13 @@ def summary_info(buf: np.ndarray, chunks: bool = True) -> dict | None:
     return out
 
 
-def _chunk_indexes(buf: np.ndarray, w) -> dict | None:  # noqa: ANN001 - a Walk
+def _chunk_indexes(buf: np.ndarray, w) -> tuple[dict, np.ndarray] | None:  # noqa: ANN001
     """Chunk offset -> {channel id: message index offset} of every ChunkIndex record of
-    the summary walk ``w``, read vectorised (None if one is malformed)."""
+    the summary walk ``w`` (a Walk), read vectorised (None if one is malformed), and every
+    chunk and message index offset listed (an array)."""
     sel = np.flatnonzero(w.op == OP_CHUNK_INDEX)
     if not sel.size:
-        return {}
+        return {}, np.empty(0, np.int64)
     pos, ln = w.pos[sel], w.length[sel]
     if np.any(ln < 36):
         return None
@@ -313,13 +317,15 @@ def _chunk_indexes(buf: np.ndarray, w) -> dict | None:  # noqa: ANN001 - a Walk
     first = np.repeat(np.cumsum(cnt) - cnt, cnt)
     at = np.repeat(pos + 9 + 36, cnt) + 10 * (np.arange(int(cnt.sum())) - first)
     cids = gather(buf, at, "<u2").tolist()
-    mis = gather(buf, at + 2, "<u8").tolist()
+    mis_a = gather(buf, at + 2, "<u8")
+    mis = mis_a.tolist()
     out: dict[int, dict[int, int]] = {}
     k = 0
     for o, c in zip(off.tolist(), cnt.tolist(), strict=True):
         out[o] = dict(zip(cids[k:k + c], mis[k:k + c], strict=True))
         k += c
-    return out
+    listed = np.concatenate([off, np.minimum(mis_a, np.uint64(1 << 62)).astype(np.int64)])
+    return out, listed
 
 
 def _guided_top_walk(buf: np.ndarray, info: dict | None):  # noqa: ANN202 - Walk or None
@@ -328,9 +334,7 @@ def _guided_top_walk(buf: np.ndarray, info: dict | None):  # noqa: ANN202 - Walk
     without a usable summary. The footer is appended (the summary was checked)."""
     if info is None or not info["chunks"]:
         return None
-    offs = [np.fromiter(info["chunks"], np.int64, len(info["chunks"]))]
-    offs += [np.fromiter(m.values(), np.int64, len(m)) for m in info["chunks"].values() if m]
-    w = walk_indexed(buf, 8, info["summary_start"], np.concatenate(offs), 1 << 62)
+    w = walk_indexed(buf, 8, info["summary_start"], info["listed_offsets"], 1 << 62)
     if w is None:
         return None
     fpos = buf.size - 8 - 29
@@ -439,6 +443,10 @@ def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
     vouched_only = _check_data_crc(name, buf, top, salvage, report)
     chunks = _Chunks(name, mv, st, salvage, report, consume, top, index)
     for k, run_end in _events(top):
+        if run_end < 0:  # chunk records among k .. -run_end - 1 (nothing else between)
+            ks = k + np.flatnonzero(top.op[k:-run_end] == OP_CHUNK)
+            chunks.add_run(ks, vouched_only)
+            continue
         if run_end:  # top-level messages k .. run_end - 1
             chunks.flush()
             _top_messages(buf, top, k, run_end, st, report, consume, vouched_only)
@@ -459,13 +467,21 @@ def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
 
 
 def _events(top) -> list[tuple[int, int]]:  # noqa: ANN001 - a Walk
-    """In file order: ``(k, 0)`` for every chunk, schema and channel record of the top
-    walk, ``(k, end)`` for every run of top-level messages ``k .. end - 1`` (the message
-    index and other records need no visit)."""
+    """In file order: ``(k, 0)`` for every schema and channel record of the top walk,
+    ``(k, end)`` for every run of top-level messages ``k .. end - 1``, ``(k, -end)`` for
+    every run of chunk records ``k .. end - 1`` with no schema, channel or message record
+    between them (the message index and other records need no visit)."""
     op = top.op
-    recs = np.flatnonzero((op == OP_CHUNK) | (op == OP_SCHEMA) | (op == OP_CHANNEL))
+    recs = np.flatnonzero((op == OP_SCHEMA) | (op == OP_CHANNEL))
     msgs = np.flatnonzero(op == OP_MESSAGE)
     events = [(k, 0) for k in recs.tolist()]
+    chunks = np.flatnonzero(op == OP_CHUNK)
+    if chunks.size:
+        other = np.cumsum((op == OP_SCHEMA) | (op == OP_CHANNEL) | (op == OP_MESSAGE))
+        cut = np.flatnonzero(np.diff(other[chunks]) != 0)
+        firsts = chunks[np.concatenate([[0], cut + 1])].tolist()
+        lasts = (chunks[np.concatenate([cut, [chunks.size - 1]])] + 1).tolist()
+        events += [(a, -b) for a, b in zip(firsts, lasts, strict=True)]
     if msgs.size:
         cut = np.flatnonzero(np.diff(msgs) != 1)
         firsts = msgs[np.concatenate([[0], cut + 1])].tolist()
@@ -550,7 +566,8 @@ class _Chunks:
                  report: FileReport, consume, top, index: dict | None) -> None:  # noqa: ANN001
         self.name, self.mv, self.st, self.salvage = name, mv, st, salvage
         self.report, self.consume, self.top, self.index = report, consume, top, index
-        self.pending: list[tuple[ChunkHeader, int, bytes]] = []
+        #: (header or None: parse it again if needed, k, decompressed bytes, record limit)
+        self.pending: list[tuple[ChunkHeader | None, int | None, bytes, int]] = []
         self.bytes = 0
 
     def add(self, k: int | None, pos: int, ln: int, vouched_only: bool) -> None:
@@ -579,13 +596,61 @@ class _Chunks:
         self.report.crc_checked += head.crc != 0
         if len(data) >= ALONE_BYTES:  # big enough on its own: no copy into a batch
             self.flush()
-            self.pending.append((head, k, data))
+            self.pending.append((head, k, data, record_limit(head)))
             self.flush()
             return
-        self.pending.append((head, k, data))
+        self.pending.append((head, k, data, record_limit(head)))
         self.bytes += len(data)
         if self.bytes >= BLOCK_BYTES:
             self.flush()
+
+    def add_run(self, ks: np.ndarray, vouched_only: bool) -> None:
+        """The chunk records ``ks`` of the top walk (in file order), their headers read at
+        once (:func:`chunk_headers`): each regular small chunk is decompressed and its
+        size and CRC checked in a tight loop; every other chunk (irregular, large, without
+        CRC after a data-section CRC failure, skippable by the summary, or failing a
+        check) goes through :meth:`add`, which words any refusal."""
+        pos, ln = self.top.pos[ks], self.top.length[ks]
+        h = chunk_headers(np.frombuffer(self.mv, np.uint8), pos, ln)
+        fast = h["regular"] & (h["usize"] < ALONE_BYTES)
+        if vouched_only:
+            fast &= h["crc"] != 0
+        if self.index is not None:
+            fast &= np.array([not self._skippable(p) for p in pos.tolist()], dtype=bool)
+        limits = np.where(h["comp"] == 0, MAX_CHUNK_RECORDS,
+                          np.minimum(MAX_CHUNK_RECORDS,
+                                     4096 + MAX_RECORDS_PER_BYTE * h["data_length"]))
+        zstd, crc32, mv = zstd_context(), zlib.crc32, self.mv
+        for k, ok, p, n, comp, a, m, us, crc, lim in zip(
+                ks.tolist(), fast.tolist(), pos.tolist(), ln.tolist(), h["comp"].tolist(),
+                h["data_start"].tolist(), h["data_length"].tolist(), h["usize"].tolist(),
+                h["crc"].tolist(), limits.tolist(), strict=True):
+            data = None
+            if ok:
+                try:
+                    data = (zstd.decompress(mv[a:a + m], max_output_size=max(us, 1))
+                            if comp == 1 else bytes(mv[a:a + m]) if comp == 0 else None)
+                except Exception:  # noqa: BLE001 - worded by add() below
+                    data = None
+            if data is None or len(data) != us or (crc and crc32(data) != crc):
+                self.add(k, p, n, vouched_only)  # the careful path (and its refusal)
+                continue
+            self.report.chunks += 1
+            self.report.chunks_read += 1
+            self.report.crc_checked += crc != 0
+            self.pending.append((None, k, data, lim))
+            self.bytes += us
+            if self.bytes >= BLOCK_BYTES:
+                self.flush()
+
+    def _skippable(self, pos: int) -> bool:
+        """The summary shows the chunk at ``pos`` to hold no wanted channel."""
+        return pos in self.index["chunks"] and not (self.index["chunks"][pos] & self.st.wanted) \
+            and not self._may_define_channels(pos)
+
+    def _head(self, k: int) -> ChunkHeader:
+        """The header of chunk record ``k`` of the top walk (parsed again)."""
+        return parse_chunk(self.mv, int(self.top.pos[k]), int(self.top.length[k]))
 
     def _may_define_channels(self, pos: int) -> bool:
         # channels of the summary are all known up front only if every id is defined
@@ -649,7 +714,7 @@ class _Chunks:
         """Record offsets (in the joined buffer) the chunks' MessageIndex records list."""
         parts = []
         top = self.top
-        for (_head, k, _data), base in zip(pending, starts.tolist(), strict=True):
+        for (_head, k, _data, _limit), base in zip(pending, starts.tolist(), strict=True):
             if k is None:
                 return None
             j, found = k + 1, False
@@ -674,7 +739,7 @@ class _Chunks:
         joined = pending[0][2] if len(pending) == 1 else b"".join(p[2] for p in pending)
         buf = np.frombuffer(joined, dtype=np.uint8)
         starts = np.cumsum([0] + [len(p[2]) for p in pending[:-1]])
-        limits = np.array([record_limit(p[0]) for p in pending])
+        limits = np.array([p[3] for p in pending])
         w = self._walk(pending, buf, starts, int(limits.sum()))
         per = np.bincount(np.searchsorted(starts, w.pos, side="right") - 1,
                           minlength=len(pending))
@@ -682,10 +747,11 @@ class _Chunks:
         aligned = w.pos.size > 0 and bool(np.all(w.pos[at] == starts))
         if w.error or not aligned or np.any(per > limits):
             if len(pending) == 1:
-                reason = (_too_many(pending[0][0], int(limits[0])) if per[0] > limits[0] else
+                head = pending[0][0] or self._head(pending[0][1])
+                reason = (_too_many(head, int(limits[0])) if per[0] > limits[0] else
                           f"its records do not fill it ({w.error or 'misaligned'})")
                 self.report.chunks_read -= 1
-                self.refuse(pending[0][1], pending[0][0], reason)
+                self.refuse(pending[0][1], head, reason)
                 return
             for p in pending:  # find the bad one(s)
                 self.pending = [p]

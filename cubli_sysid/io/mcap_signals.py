@@ -111,9 +111,11 @@ def read_mcap_signals(paths: Sequence[str | Path], chmap: ChannelMap, salvage: b
             continue
         topics |= set(report.channels)
         auto.update(dec.auto_log_time)
-        for s, (ts, vs) in dec.acc.items():
+        for s in list(dec.acc):  # signal by signal, each block's arrays freed once joined
+            ts, vs = dec.acc.pop(s)
             if ts:
-                acc[s].append((np.concatenate(ts), np.concatenate(vs), i))
+                acc[s].append((_joined(ts), _joined(vs), i))
+            del ts, vs
     missing = [t for t in by_topic if t not in topics]
     if missing:
         sig = by_topic[missing[0]][0].signal
@@ -122,16 +124,26 @@ def read_mcap_signals(paths: Sequence[str | Path], chmap: ChannelMap, salvage: b
             f"{', '.join(sorted(topics)) or 'none'}")
     names = tuple(f.name for f in files)
     out = {}
-    for s, parts in acc.items():
+    for s in list(acc):
+        parts = acc.pop(s)
         c = chmap.signals[s]
-        t = np.concatenate([p[0] for p in parts]) if parts else np.empty(0, np.int64)
-        v = np.concatenate([p[1] for p in parts]) if parts else np.empty(0)
-        fidx = np.concatenate([np.full(p[0].size, p[2]) for p in parts]) if parts \
-            else np.empty(0, np.int64)
-        out[s] = RawSignal(s, c.topic, c.field, t, v * c.scale,
+        t = _joined([p[0] for p in parts]) if parts else np.empty(0, np.int64)
+        v = _joined([p[1] for p in parts]) if parts else np.empty(0)
+        fdt = np.int16 if len(files) < 2**15 else np.int32
+        fidx = np.concatenate([np.full(p[0].size, p[2], dtype=fdt) for p in parts]) \
+            if parts else np.empty(0, fdt)
+        del parts
+        if c.scale != 1.0:  # (x * 1.0 is x, bit for bit: no copy for the usual scale)
+            v = v * c.scale
+        out[s] = RawSignal(s, c.topic, c.field, t, v,
                            c.stamp == LOG_TIME or auto.get(s, False), fidx, names,
                            auto_log_time=auto.get(s, False))
     return McapSignals(out, tuple(reports))
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    """``numpy.concatenate(parts)``, without a copy of a single part."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 __all__ = ["McapSignals", "NotFast", "read_mcap_signals"]

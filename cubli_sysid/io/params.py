@@ -16,7 +16,8 @@ from cubli_sysid.edge.params import (
 from cubli_sysid.models import PlantModel
 
 #: Shipped nominal parameter file of each model (``data/params/``).
-NOMINAL_FILES: dict[str, str] = {"edge": "cubli-edge-nominal.toml"}
+NOMINAL_FILES: dict[str, str] = {"edge": "cubli-edge-nominal.toml",
+                                  "corner": "cubli-3d-nominal.toml"}
 
 
 def read_params(path: str | Path) -> EdgeParams:
@@ -111,6 +112,8 @@ def read_model_params(model: PlantModel, path: str | Path):
     params = model.from_mapping(load_toml(path, "parameter file"), origin=str(path))
     if isinstance(params, EdgeParams):
         check_plausible(params, origin=str(path))
+    elif isinstance(params, CornerParams):
+        check_plausible3d(params, origin=str(path))
     return params
 
 

@@ -16,6 +16,10 @@ from cubli_sysid.io.grid import Segment
 MATCH_THRESHOLD = 0.95
 
 
+#: Correlations closer than this are a tie (the earlier segment is used).
+TIE = 1e-9
+
+
 #: Relative gain error of the logged reference that triggers a warning.
 GAIN_TOLERANCE = 0.02
 
@@ -46,12 +50,36 @@ class Match:
                 "t_start": self.t_start, "source": self.source}
 
 
+def fft_length(n: int) -> int:
+    """The smallest ``m >= n`` whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
+    best = 1 << max(int(n - 1).bit_length(), 0)
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            m = p35
+            while m < n:
+                m *= 2
+            best = min(best, m)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+def correlate_valid(x: np.ndarray, tmpl: np.ndarray) -> np.ndarray:
+    """``c[k] = sum_j x[k + j] tmpl[j]`` for ``k = 0 .. x.size - tmpl.size`` (the "valid"
+    cross-correlation, as ``numpy.correlate(x, tmpl, "valid")``), by FFT: one circular
+    correlation of a fast length ``>= x.size``, whose first ``x.size - tmpl.size + 1``
+    values never wrap around."""
+    n = fft_length(x.size)
+    c = np.fft.irfft(np.fft.rfft(x, n) * np.conj(np.fft.rfft(tmpl, n)), n)
+    return c[:x.size - tmpl.size + 1]
+
+
 def _ncc(x: np.ndarray, tmpl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalised cross-correlation and least-squares gain of ``tmpl`` at every offset."""
-    from scipy.signal import correlate
-
     L = tmpl.size
-    c = correlate(x, tmpl, mode="valid", method="fft")
+    c = correlate_valid(x, tmpl)
     cs = np.concatenate([[0.0], np.cumsum(x * x)])
     e_win = cs[L:] - cs[:-L]
     e_t = float(tmpl @ tmpl)
@@ -173,7 +201,8 @@ def find_realizations(
             ncc, gain = _ncc(x, tmpl)
             nccs[si] = ncc
             k = int(np.argmax(ncc))
-            if best is None or ncc[k] > best[0]:
+            # a later segment must match better beyond rounding (ties: the earlier one)
+            if best is None or ncc[k] > best[0] + TIE:
                 best = (float(ncc[k]), si, k, float(gain[k]))
         m, si, k, g = best if best is not None else (0.0, 0, 0, 0.0)
         if best is None or m < threshold:

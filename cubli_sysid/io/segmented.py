@@ -123,8 +123,12 @@ def _lines(doc: dict, N: int) -> tuple[np.ndarray, np.ndarray]:
     return exc, np.setdiff1d(np.arange(first, last + 1, dtype=np.int64), exc)
 
 
-def estimate_segmented(path: str | Path) -> FRFData:
+def estimate_segmented(path: str | Path, transient: str = "lpm") -> FRFData:
     """The MIMO FRF of the segmented data a description names (module docstring).
+
+    ``transient``: ``"lpm"`` (default) the local polynomial method of each record's kept
+    periods (:func:`cubli_sysid.frf.mimo.mimo_lpm`; the periods of a record must be
+    consecutive), ``"skip"`` the period scatter of eq. (27).
 
     Returns
     -------
@@ -138,6 +142,8 @@ def estimate_segmented(path: str | Path) -> FRFData:
     from cubli_sysid.frf.mimo import mimo_frf_from_spectra, mimo_summary
     from cubli_sysid.io.files import load_toml
 
+    if transient not in ("lpm", "skip"):
+        raise CubliError(f"--transient: unknown method {transient!r}; choose lpm, skip")
     p = Path(path)
     doc = load_toml(p, "segmented-data description")
     unknown = set(doc) - {"schema", "fs", "layout", "experiments", "lines",
@@ -171,7 +177,16 @@ def estimate_segmented(path: str | Path) -> FRFData:
     q = {"source": p.name, "layout": layout, "shape": {"inputs": list(u.shape),
                                                         "outputs": list(y.shape)},
          "reference": "measured inputs", "warnings": []}
-    frf = mimo_frf_from_spectra(X[..., exc], float(fs), N, exc, inputs, outputs, quality=q)
+    if transient == "lpm":
+        from cubli_sysid.frf.mimo import mimo_lpm
+
+        R_, E_, P_, nz_, _ = x.shape
+        rec = np.swapaxes(x, 2, 3).reshape(R_, E_, nz_, P_ * N)  # periods back to back
+        frf = mimo_lpm(rec, float(fs), N, exc, inputs, outputs, quality=q,
+                       dropped_periods=Pt)
+    else:
+        frf = mimo_frf_from_spectra(X[..., exc], float(fs), N, exc, inputs, outputs,
+                                    quality=q)
     if det.size:
         d = detection_from_spectra(X[..., det].reshape(R * E, *X.shape[2:4], det.size),
                                    float(fs), N, det, (*inputs, *outputs))

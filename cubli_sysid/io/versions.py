@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
-
-from cubli_sysid import __version__
+from cubli_sysid import __version__, installed_versions
 
 #: Libraries whose versions ``cubli-sysid --version`` and the report state.
 LIBRARIES = ("numpy", "scipy", "h5py", "mcap")
@@ -12,13 +10,8 @@ LIBRARIES = ("numpy", "scipy", "h5py", "mcap")
 
 def library_versions() -> dict[str, str]:
     """``{name: version}`` of :data:`LIBRARIES` as installed ("not installed" if absent)."""
-    out = {}
-    for name in LIBRARIES:
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    found = installed_versions(LIBRARIES)
+    return {name: found.get(name, "not installed") for name in LIBRARIES}
 
 
 def versions_line() -> str:

@@ -376,6 +376,7 @@ def collect_report(
     experiment_path: str | Path | None = None,
     title: str | None = None,
     realization: int = 0,
+    compare: Sequence[str | Path] = (),
 ) -> ReportContent:
     """Read the input files and :func:`build_report` from them.
 
@@ -387,6 +388,9 @@ def collect_report(
         Fit JSON (``fit``).
     experiment_path : path-like, optional
         Experiment HDF5 file for the time-domain view (and design, seeds, true parameters).
+    compare : sequence of path-like
+        With a corner fit: corner logs of the same simulated plant under other controllers,
+        compared with ``experiment_path`` (:mod:`cubli_sysid.report.corner`).
     """
     from cubli_sysid.io.frf_file import read_frf
     from cubli_sysid.io.hdf5 import read_experiment
@@ -396,9 +400,17 @@ def collect_report(
     if frf.nu > 1:  # a multi-input FRF: the grid report of report/mimo.py
         from cubli_sysid.report.mimo import collect_mimo_report
 
-        if fit_path is not None:
-            raise CubliError("a multi-input FRF has no fit to report yet (no --fit)")
+        if fit_path is not None:  # a corner fit: report/corner.py
+            from cubli_sysid.report.corner import collect_corner_report
+
+            return collect_corner_report(frf_path, frf, fit_path, experiment_path, title,
+                                         realization, compare=compare)
+        if compare:
+            raise CubliError("--compare needs a corner fit (the controller comparison is part "
+                             "of a corner fit's report)")
         return collect_mimo_report(frf_path, frf, experiment_path, title, realization)
+    if compare:
+        raise CubliError("--compare is for the report of a corner fit (a 3-input FRF)")
     design, time_data = _file_parts(frf_path)
     sources = [SourceFile("FRF", frf_path.name, sha256_file(frf_path),
                           _root_attr(frf_path, "tool_version"))]

@@ -203,21 +203,32 @@ def collect_mimo_report(frf_path: str | Path, frf: FRFData,
                         experiment_path: str | Path | None = None, title: str | None = None,
                         realization: int = 0) -> ReportContent:
     """:func:`build_mimo_report` from files: the FRF and, optionally, the corner log."""
+    from cubli_sysid.io.files import sha256_file
+
+    sources = [SourceFile("FRF", Path(frf_path).name, sha256_file(frf_path))]
+    corner = read_corner_view(experiment_path, realization, sources, "a multi-input FRF")
+    return build_mimo_report(frf, sources, title, corner, realization)
+
+
+def read_corner_view(experiment_path, realization: int, sources: list,  # noqa: ANN001
+                     what: str):  # noqa: ANN201
+    """The corner experiment of a report's time view (None without one), its source
+    appended to ``sources``; one-line errors for a file that is not a corner experiment
+    or a realization it does not have."""
     from cubli_sysid.errors import CubliError
     from cubli_sysid.io.corner_ingest import is_corner_file
     from cubli_sysid.io.corner_log import read_corner_hdf5
     from cubli_sysid.io.files import sha256_file
 
-    sources = [SourceFile("FRF", Path(frf_path).name, sha256_file(frf_path))]
-    corner = None
-    if experiment_path is not None:
-        if not is_corner_file(experiment_path):
-            raise CubliError(f"{experiment_path}: a multi-input FRF's time view needs a corner "
-                             "experiment file (simulate --mode corner)")
-        corner = read_corner_hdf5(experiment_path)
-        if not 0 <= realization < len(corner.realizations):
-            raise CubliError(f"--realization {realization}: {experiment_path} has "
-                             f"{len(corner.realizations)} segments (3 per realization)")
-        sources.append(SourceFile("experiment", Path(experiment_path).name,
-                                  sha256_file(experiment_path)))
-    return build_mimo_report(frf, sources, title, corner, realization)
+    if experiment_path is None:
+        return None
+    if not is_corner_file(experiment_path):
+        raise CubliError(f"{experiment_path}: {what}'s time view needs a corner experiment "
+                         "file (simulate --mode corner)")
+    corner = read_corner_hdf5(experiment_path)
+    if not 0 <= realization < len(corner.realizations):
+        raise CubliError(f"--realization {realization}: {experiment_path} has "
+                         f"{len(corner.realizations)} segments (3 per realization)")
+    sources.append(SourceFile("experiment", Path(experiment_path).name,
+                              sha256_file(experiment_path)))
+    return corner

@@ -67,10 +67,13 @@ def estimate_logs(
     if is_corner_request(plist, design, channels):  # multi-input logs (docs/corner.md)
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
-            frf = estimate_corner_logs(plist, design, channels, outputs, max_dropped)
+            dsg3: list = []
+            frf = estimate_corner_logs(plist, design, channels, outputs, max_dropped,
+                                       transient=transient, design_out=dsg3)
             check_signals(frf)  # a dead or overflowing channel, by name
-        if output is not None:
-            write_frf(output, frf, force=force, inputs=inputs)
+        if output is not None:  # with the design it used as /design3d (corner logs)
+            write_frf(output, frf, force=force, design=dsg3[0] if dsg3 else None,
+                      inputs=inputs)
         return frf
     outs = tuple(outputs) if outputs is not None else OUTPUTS_DEFAULT
     with warnings.catch_warnings(), np.errstate(all="ignore"):

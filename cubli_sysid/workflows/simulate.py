@@ -14,7 +14,21 @@ from cubli_sysid.errors import CubliError
 from cubli_sysid.io.corner_log import write_corner_hdf5, write_corner_mcap
 from cubli_sysid.io.files import atomic_outputs
 from cubli_sysid.io.hdf5 import check_seed
-from cubli_sysid.workflows.fit import NUMERICAL_ERRORS, is_numerical_failure
+
+
+def _numerical_errors() -> tuple[type[BaseException], ...]:
+    """:data:`cubli_sysid.workflows.fit.NUMERICAL_ERRORS`, imported only while an exception
+    is handled (the fit's modules, scipy.stats among them, would slow every start)."""
+    from cubli_sysid.workflows.fit import NUMERICAL_ERRORS
+
+    return NUMERICAL_ERRORS
+
+
+def _is_numerical_failure(exc: BaseException) -> bool:
+    from cubli_sysid.workflows.fit import is_numerical_failure
+
+    return is_numerical_failure(exc)
+
 
 # --------------------------------------------------------------------------- files
 
@@ -61,6 +75,7 @@ def simulate_files(
     no_noise: bool = False,
     no_friction: bool = False,
     force: bool = False,
+    engine: str = "numpy",
 ) -> SimResult:
     """``cubli-sysid simulate``: read the design (and parameter files), simulate, write.
 
@@ -69,6 +84,7 @@ def simulate_files(
     table has that key (0 included, as a fitted file has), and the delay, which is the
     parameter file's ``tau``. ``no_noise``
     zeroes every noise and the initial tilt; ``no_friction`` the Coulomb friction.
+    ``engine`` is :func:`simulate_edge`'s (default the numpy reference).
     The output must not exist (unless ``force``) and must not be an input; it is
     checked before the simulation runs.
     """
@@ -111,9 +127,11 @@ def simulate_files(
     if no_noise:
         settings = settings.without_noise()
     try:
-        result = simulate_edge(design, params, ctrl, settings, seed)
-    except NUMERICAL_ERRORS as exc:
-        if not is_numerical_failure(exc):
+        result = simulate_edge(design, params, ctrl, settings, seed, engine=engine)
+    except CubliError:
+        raise
+    except _numerical_errors() as exc:
+        if not _is_numerical_failure(exc):
             raise
         raise CubliError(f"the simulation failed numerically ({type(exc).__name__}: {exc}); "
                          "check the values of --params and --controller-params") from exc
@@ -134,6 +152,8 @@ def run_corner_simulation(
     force: bool = False,
     mcap_output: str | Path | None = None,
     controller_params_path: str | Path | None = None,
+    controller_path: str | Path | None = None,
+    engine: str = "numba",
 ) -> CornerResult:
     """Read inputs, simulate corner balancing, write the HDF5 log (and optionally MCAP).
 
@@ -161,7 +181,16 @@ def run_corner_simulation(
     controller_params_path : path-like, optional
         3D parameter TOML the LQR is designed from; default the shipped nominal model
         (as on the edge, the controller knows the nominal Cubli, the plant may differ).
-        A plant this controller does not stabilise is refused before simulating.
+        A plant this controller does not stabilise is refused before simulating. A
+        controller file given here (its ``schema``) is taken as ``controller_path``.
+    controller_path : path-like, optional
+        Controller file of ``cubli-sysid design-controller``
+        (:func:`cubli_sysid.io.controller.read_controller`): its gains, rate and balance
+        point are used as they are (``settings.integrator`` and ``setpoint_deg`` do not
+        apply); not together with ``controller_params_path``.
+    engine : {"numba", "numpy"}
+        Loop engine of :func:`simulate_corner` (default the compiled one, equal to the
+        numpy reference to 1e-9; ``docs/corner.md``, Speed).
 
     Returns
     -------
@@ -177,7 +206,10 @@ def run_corner_simulation(
     )
 
     seed = check_seed(seed)
-    inputs = [p for p in (params_path, design_path, controller_params_path) if p is not None]
+    controller_params_path, controller_path = _controller_inputs(controller_params_path,
+                                                                 controller_path)
+    inputs = [p for p in (params_path, design_path, controller_params_path, controller_path)
+              if p is not None]
     check_output_path(output, force=force, inputs=inputs)
     if mcap_output is not None:
         check_output_path(mcap_output, force=force, inputs=inputs)
@@ -189,12 +221,20 @@ def run_corner_simulation(
         params, layout = read_params3d(params_path), read_imu_layout(params_path)
     ctrl = (load_nominal3d() if controller_params_path is None
             else read_params3d(controller_params_path))
+    controller = None
+    if controller_path is not None:
+        from cubli_sysid.io.controller import read_controller
+
+        cfile = read_controller(controller_path)
+        controller, ctrl = cfile.lqr, cfile.params
     design = read_any_design(design_path) if design_path is not None else None
     try:
         res = simulate_corner(params, design, settings, seed, controller_params=ctrl,
-                              layout=layout)
-    except NUMERICAL_ERRORS as exc:
-        if not is_numerical_failure(exc):
+                              layout=layout, controller=controller, engine=engine)
+    except CubliError:
+        raise
+    except _numerical_errors() as exc:
+        if not _is_numerical_failure(exc):
             raise
         raise CubliError(f"the corner simulation failed numerically ({type(exc).__name__}: "
                          f"{exc}); check the values of --params") from exc
@@ -205,6 +245,20 @@ def run_corner_simulation(
         if mcap_output is not None:
             write_corner_mcap(tmps[1], res, force=True)
     return res
+
+
+def _controller_inputs(controller_params_path, controller_path):
+    """``(controller_params_path, controller_path)`` with a controller file given as
+    controller parameters moved to the second (told by its ``schema``)."""
+    if controller_params_path is not None and controller_path is None:
+        from cubli_sysid.io.controller import is_controller_file
+
+        if is_controller_file(controller_params_path):
+            return None, controller_params_path
+    if controller_params_path is not None and controller_path is not None:
+        raise CubliError("give the controller parameters (--controller-params) or a "
+                         "controller file (--controller), not both")
+    return controller_params_path, controller_path
 
 
 def summary(result: CornerResult) -> dict[str, float | int | str]:
