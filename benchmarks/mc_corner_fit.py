@@ -18,14 +18,15 @@ mean cost over its expected value and the false-alarm rate of the verdict. The g
 below 2 %.
 
 ``generate`` keeps every log and FRF in ``--dir`` (runs already there are skipped; a few
-seconds each with the compiled simulator), ``fit`` fits them all (4 to 7 s each);
+seconds each with the compiled simulator), ``fit`` fits them all (about 1 s each);
 ``--cost paper`` compares the weights at G_hat::
 
     python benchmarks/mc_corner_fit.py generate --dir mc-corner --runs 0-199
     python benchmarks/mc_corner_fit.py fit --dir mc-corner --runs 0-199 --json mc-corner.json
 
 ``generate --acc-noise 0.03`` simulates at the simulator's default noise; the setting is kept
-in ``--dir`` (``setup.json``), a directory generated with another one is refused.
+in ``--dir`` (``setup.json``), a directory generated with another one is refused. A fit
+the estimator refuses is counted, not used; ``fit --fmin F`` fits only the lines from F Hz.
 """
 
 from __future__ import annotations
@@ -76,18 +77,16 @@ def parse_runs(text: str) -> list[int]:
 
 
 def directory_setup(directory: Path, acc_noise: float | None = None) -> dict:
-    """The simulator settings of ``directory`` (``setup.json``), written on first use.
+    """The simulator settings of the runs in ``directory`` (its ``setup.json``).
 
-    ``acc_noise`` [m/s^2] given: must match the directory's (default :data:`SETUP`).
-    Directories from before ``setup.json`` hold runs with :data:`SETUP`.
+    ``acc_noise`` [m/s^2] given: must match the directory's. A directory without
+    ``setup.json`` holds runs with :data:`SETUP`.
     """
     path = directory / "setup.json"
     setup = json.loads(path.read_text()) if path.exists() else dict(SETUP)
     if acc_noise is not None and not math.isclose(setup["acc_noise"], acc_noise):
         raise SystemExit(f"{directory} holds runs with acc_noise {setup['acc_noise']}, "
                          f"not {acc_noise}: use another --dir")
-    if not path.exists() and directory.is_dir():
-        path.write_text(json.dumps(setup))
     return setup
 
 
@@ -102,8 +101,9 @@ def generate(directory: Path, runs: list[int], acc_noise: float | None = None) -
     directory.mkdir(parents=True, exist_ok=True)
     if fresh:
         setup = {**SETUP, "acc_noise": SETUP["acc_noise"] if acc_noise is None else acc_noise}
-        (directory / "setup.json").write_text(json.dumps(setup))
-    setup = directory_setup(directory, acc_noise)
+    else:
+        setup = directory_setup(directory, acc_noise)
+    (directory / "setup.json").write_text(json.dumps(setup))
     params = directory / "truth.toml"
     if not params.exists():
         params.write_text(CORNER_MODEL.format(truth(), "Monte Carlo truth"), encoding="utf-8")
@@ -124,23 +124,40 @@ def generate(directory: Path, runs: list[int], acc_noise: float | None = None) -
         print(f"run {run}: {time.time() - t0:.1f} s", flush=True)
 
 
-def fit_run(path: Path, **kwargs) -> dict:
-    """Fit one FRF file (default free set, nominal start): values, stds, cost figures."""
+def above(frf, fmin: float):
+    """``frf`` without its lines below ``fmin`` [Hz] (the detection lines kept)."""
+    return frf.select_lines(frf.f >= fmin)
+
+
+def fit_run(path: Path, fmin: float = 0.0, **kwargs) -> dict:
+    """Fit one FRF file (default free set, nominal start): values, stds, cost figures.
+
+    A fit the estimator refuses (a CubliError) comes back as ``{"run", "refused": message}``.
+    """
+    from cubli_sysid.errors import CubliError
     from cubli_sysid.fit.estimator import fit_frf
     from cubli_sysid.io.frf_file import read_frf
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = fit_frf(read_frf(path), model=CORNER_MODEL, **kwargs)
-    return {"values": {n: CORNER_MODEL.value(res.params, n) for n in res.free},
+        try:
+            res = fit_frf(above(read_frf(path), fmin), model=CORNER_MODEL, **kwargs)
+        except CubliError as e:
+            return {"run": path.stem, "refused": str(e)}
+    return {"run": path.stem, "values": {n: CORNER_MODEL.value(res.params, n) for n in res.free},
             "std": dict(res.std), "cost": res.cost, "expected": res.expected_cost,
             "cost_std": res.cost_std, "verdict": res.verdict, "converged": res.converged}
 
 
 def statistics(fits: list[dict], true: CornerParams) -> dict:
-    """Per-parameter bias, std ratio, coverage; cost over expected; false alarms."""
+    """Per-parameter bias, std ratio, coverage; cost over expected; false alarms.
+
+    Over the fits the estimator accepted; the refused ones are counted (``refused``).
+    """
+    refused = [f["run"] for f in fits if "refused" in f]
+    fits = [f for f in fits if "refused" not in f]
     names = list(fits[0]["values"])
-    out: dict = {"runs": len(fits), "parameters": {}}
+    out: dict = {"runs": len(fits), "refused": refused, "parameters": {}}
     for n in names:
         v = np.array([f["values"][n] for f in fits])
         s = np.array([f["std"][n] for f in fits])
@@ -171,7 +188,8 @@ def statistics(fits: list[dict], true: CornerParams) -> dict:
 
 
 def print_table(stats: dict) -> None:
-    print(f"{stats['runs']} runs")
+    print(f"{stats['runs']} runs fitted, {len(stats['refused'])} refused "
+          f"{' '.join(stats['refused'])}")
     print(f"{'parameter':10s} {'std ratio':>9s} {'bias/std':>8s} {'cover95':>7s} "
           f"{'max|z|':>6s} {'rel.std':>8s}")
     for n, r in stats["parameters"].items():
@@ -192,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cost", default="auto")
     ap.add_argument("--starts", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--fmin", type=float, default=0.0,
+                    help="fit only the lines at or above this frequency [Hz]")
     ap.add_argument("--acc-noise", type=float, default=None,
                     help="accelerometer noise [m/s^2] of generate (default "
                          f"{SETUP['acc_noise']}; the simulator's default is 0.03)")
@@ -206,9 +226,11 @@ def main(argv: list[str] | None = None) -> int:
         print("no FRF files", file=sys.stderr)
         return 1
     t0 = time.time()
-    fits = [fit_run(f, weight=a.weight, cost=a.cost, n_starts=a.starts) for f in files]
+    fits = [fit_run(f, fmin=a.fmin, weight=a.weight, cost=a.cost, n_starts=a.starts)
+            for f in files]
     stats = statistics(fits, truth())
     stats["settings"] = {"weight": a.weight, "cost": a.cost, "starts": a.starts,
+                         "fmin": a.fmin,
                          "seconds_per_fit": (time.time() - t0) / len(files), **setup,
                          "truth_changes": TRUTH_CHANGES}
     print_table(stats)

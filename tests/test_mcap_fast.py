@@ -254,3 +254,36 @@ def test_short_messages_fall_back_and_shared_topics_read_fast(tmp_path, monkeypa
             assert fast is not None
             assert fast["theta_h"].values.tolist() == [0.25 * k for k in range(12)]
             assert_same(fast, stock([p], cm))
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none", "lz4"])
+def test_small_chunks_batched_equal_official_and_damaged_one_refused(tmp_path, compression):
+    """Many tiny chunks (their headers read at once, decompressed and CRC-checked one by
+    one, walked as one block): the official decoder's values; one damaged chunk among
+    them is refused by its offset, or dropped alone with --salvage."""
+    from mcap.reader import make_reader
+    from mcap_make import COMPRESSION, MAP, official, same_as_official, write_variant
+
+    p = write_variant(tmp_path / "small.mcap", n=150, chunk_size=256,
+                      compression=COMPRESSION[compression])
+    reports = []
+    got = mcap_read.read_signals([p], MAP, reports=reports)
+    same_as_official(got, official(p))
+    with open(p, "rb") as fh:
+        cis = make_reader(fh).get_summary().chunk_indexes
+    assert len(cis) > 100 and reports[0].chunks_read == len(cis)
+    assert reports[0].crc_checked == len(cis) and reports[0].reader == "fast"
+    ci = cis[len(cis) // 2]
+    data = bytearray(p.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length * 2 // 3] ^= 0x55  # in its compressed data
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(CubliError, match=f"chunk at byte {ci.chunk_start_offset} "):
+        mcap_read.read_signals([bad], MAP)
+    reports = []
+    with pytest.warns(Warning, match="dropped"):
+        kept = mcap_read.read_signals([bad], MAP, salvage=True, reports=reports)
+    assert [c.offset for c in reports[0].refused] == [ci.chunk_start_offset]
+    ref = official(p)
+    n_lost = sum(ref[s][1].size - kept[s].values.size for s in ref)
+    assert 0 < n_lost <= 8  # a 256-byte chunk holds a few messages

@@ -84,3 +84,51 @@ def test_json_errors_are_the_stock_decoders(tmp_path):
     p = write_json(tmp_path / "k.mcap", docs, texts)
     with pytest.raises(CubliError, match="does not decode"):
         read_mcap_signals([p], cm)
+
+
+def _loads_reference(texts, field):
+    """float(field) and the header stamp of each text, by json.loads (the stock decoder)."""
+    docs = [json.loads(t) for t in texts]
+    v = np.array([float(d["v"]["x"]) for d in docs])
+    t = np.array([d["header"]["stamp"]["sec"] * 10**9 + d["header"]["stamp"]["nanosec"]
+                  for d in docs], np.int64)
+    return t, v
+
+
+@pytest.mark.parametrize("bad", [None, b"01", b"1.", b"-", b"1e", b"1.5e+", b"--1", b"+1"])
+def test_columns_by_one_json_loads_equal_per_message_loads(bad):
+    """The column path (literals compared in words, tokens of a column parsed by one
+    json.loads): json.loads's values bit for bit, other channels' messages interleaved;
+    one invalid number token sends the block to the token automaton (:func:`_matches`),
+    which leaves just that message to the stock decoder."""
+    from cubli_sysid.io import mcap_json
+
+    rng = np.random.default_rng(11)
+    texts = []
+    for k in range(300):
+        x = number_text(rng) if k % 7 else ["1E400", "-1e-400", "123456789012345678901234",
+                                            "-0", "5e-324"][k % 5]
+        texts.append((f'{{"header":{{"stamp":{{"sec":{1_700_000_000 + k},"nanosec":'
+                      f'{int(rng.integers(0, 10**9))}}},"frame_id":"e1"}},"v":{{"x":{x},'
+                      f'"y":{k}}}}}').encode())
+    if bad is not None:
+        texts[123] = texts[123].replace(b'"y":123', b'"y":' + bad)
+    other = b'{"q":[1,2,3],"e":"1e5"}'  # another channel's message after each
+    joined = b"".join(t + other for t in texts)
+    size = np.array([len(t) + len(other) for t in texts])
+    start = np.cumsum(size) - size
+    end = start + np.array([len(t) for t in texts])
+    buf = np.frombuffer(joined, np.uint8)
+    lt = np.arange(300, dtype=np.uint64)
+    plans = [(("v", "x"), ("header", "stamp")), (("v", "x"), None)]
+    (t, v), (t2, _v2) = mcap_json.decode_json(buf, start, end, lt, lambda doc: plans)[0]
+    literals, _doc = mcap_json._template(texts[0])
+    cols = mcap_json._columns(buf, start, end, literals)
+    assert (cols is None) == (bad is not None)
+    ok = mcap_json.decode_json(buf, start, end, lt, lambda doc: plans)[1]
+    keep = np.flatnonzero(ok)
+    assert keep.size == 300 - (bad is not None)
+    good = [texts[i] for i in keep]
+    rt, rv = _loads_reference(good, "v.x")
+    assert np.array_equal(v[keep].view(np.uint64), rv.view(np.uint64))
+    assert np.array_equal(t[keep], rt) and np.array_equal(t2[keep], lt[keep].astype(np.int64))

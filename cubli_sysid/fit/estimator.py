@@ -29,6 +29,7 @@ from cubli_sysid.fit.weighting import (
     _select_outputs,
     bootstrap_total_weighting,
     make_weighting,
+    singular_noise_lines,
 )
 from cubli_sysid.frf.data import FRFData
 from cubli_sysid.models import PlantModel, get_model, model_for
@@ -429,6 +430,7 @@ def fit_frf(
         raise CubliError(f"cannot fit {', '.join(free_t)} from {', '.join(out_names)}: "
                          f"{ident.message}")
     cost_key, cost_note = resolve_cost(frf, cost)
+    frf, left_out = _drop_singular_lines(frf, rows, weight)
     weighting = make_weighting(frf, rows, "auto" if weight is None else weight)
     prob, opt, p_hat, frf_w, weighting = _minimise(
         frf, rows, model_rows, weighting, start, free_t, model, cost_key, n_starts, seed,
@@ -443,6 +445,7 @@ def fit_frf(
                           weighting, validation, opt.converged)
     if hasattr(model, "fit_warnings"):  # model-specific (the corner model: C_w)
         warnings_ += model.fit_warnings(p_hat, std)
+    warnings_ += [left_out] if left_out else []
     settings = {
         "free": list(free_t),
         "fixed": {k: float(v) for k, v in fixed.items()},
@@ -476,6 +479,26 @@ def fit_frf(
         at_bound=tuple(at_bound), model=model, cost_key=cost_key, cost_note=cost_note,
         crb=_crb(frf_w, prob, rows, p_hat),
     )
+
+
+def _drop_singular_lines(frf: FRFData, rows: list[int],
+                         weight: str | None) -> tuple[FRFData, str]:
+    """The FRF without the few lines where the noise covariance of the fitted elements is
+    singular (an input barely above its noise at a line, a wheel-speed direction the
+    period scatter does not see), and the warning that says so. None dropped under the
+    total weighting, and none when half the lines or more are singular: the weighting then
+    refuses the FRF with the reason."""
+    if weight == "total":
+        return frf, ""
+    bad = singular_noise_lines(frf, rows)
+    if bad.size == 0 or 2 * bad.size >= frf.f.size:
+        return frf, ""
+    keep = np.setdiff1d(np.arange(frf.f.size), bad)
+    at = ", ".join(f"{frf.f[k]:g}" for k in bad)
+    return frf.select_lines(keep), (
+        f"line(s) at {at} Hz left out: the noise covariance of the fitted elements is "
+        f"singular there (the input barely above its noise); fitted on the other "
+        f"{keep.size} lines")
 
 
 def _minimise(frf: FRFData, rows: list[int], model_rows: list[int], weighting: Weighting,

@@ -194,6 +194,21 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
     return Weighting("noise", desc, M_n, chol, Sw, line_var, note)
 
 
+def singular_noise_lines(frf: FRFData, rows: Sequence[int]) -> np.ndarray:
+    """Indices of the lines where the noise covariance of the vec(G) elements ``rows`` is
+    singular (the criterion of the noise weighting: smallest eigenvalue of the correlation
+    matrix below 1e-10 of the largest); empty without a noise covariance (P < 2)."""
+    if int(frf.periods) < 2:
+        return np.zeros(0, dtype=int)
+    rows = list(rows)
+    C = frf.cov_noise[:, rows][:, :, rows]
+    C = 0.5 * (C + np.conj(np.swapaxes(C, 1, 2)))
+    d = np.sqrt(np.real(np.einsum("fii->fi", C)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ev = np.linalg.eigvalsh(C / (d[:, :, None] * d[:, None, :]))
+    return np.flatnonzero(~(ev[:, 0] > 1e-10 * ev[:, -1]))
+
+
 def _noise_line_var(Sw: np.ndarray, ny: int, M_t: int) -> np.ndarray:
     """Variance of each line's cost term under the noise weighting, from the whitened
     total covariances ``Sw`` (F, ny, ny) of ``M_t`` degrees of freedom."""

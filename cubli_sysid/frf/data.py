@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -191,6 +192,20 @@ class FRFData:
             raise CubliError(f"the FRF has {self.nu} inputs ({', '.join(self.inputs)}); "
                              "name one")
         return self.inputs[0]
+
+    def select_lines(self, keep: np.ndarray) -> FRFData:
+        """The FRF at some of its lines (``keep``: indices or a boolean mask over ``f``);
+        every per-line array is cut alike, the detection lines are kept."""
+        keep = np.asarray(keep)
+        k = np.arange(self.f.size)[keep if keep.dtype == bool else keep.astype(np.intp)]
+        if k.size == 0:
+            raise CubliError("no FRF line selected")
+        axis = {"lines": 0, "f": 0, "G": 2, "var_total": 2, "var_noise": 2, "cov_total": 0,
+                "cov_noise": 0, "U_R": 2, "Y_R": 2, "G_realizations": 3,
+                "spectra_cov_noise": 0, "spectra_cov_total": 0}
+        return dataclasses.replace(self, **{n: np.take(getattr(self, n), k, axis=ax)
+                                            for n, ax in axis.items()
+                                            if getattr(self, n) is not None})
 
     @property
     def var_nonlinear(self) -> np.ndarray:

@@ -22,6 +22,7 @@ import numpy as np
 
 from cubli_sysid.io.channels import get_field
 from cubli_sysid.io.mcap_cdr import Unsupported
+from cubli_sysid.io.mcap_records import gather
 
 #: Longest number token read [bytes] (longer ones: the stock decoder).
 MAX_NUMBER = 40
@@ -139,6 +140,131 @@ def _matches(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list
     return ok, tokens, np.array(is_int)
 
 
+def _literal_at(seg: np.ndarray, pos: np.ndarray, lit: bytes) -> np.ndarray:
+    """Whether ``lit`` is at ``pos`` of ``seg`` (zero-padded past every ``pos``), compared
+    in 8-byte words."""
+    m = len(lit)
+    words = np.frombuffer(lit + b"\0" * (-m % 8), "<u8")
+    ok = np.ones(pos.size, dtype=bool)
+    for i, w in enumerate(words.tolist()):
+        v = gather(seg, pos + 8 * i, "<u8")
+        rest = m - 8 * i
+        if rest < 8:
+            v = v & np.uint64((1 << (8 * rest)) - 1)
+        ok &= v == np.uint64(w)
+    return ok
+
+
+def _columns(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list[bytes]
+             ) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """Which messages follow the template, and every number token's value per message
+    (int64 if all are integers, else float64; 0 where a message does not follow): the
+    literals compared in words, each token the run of number bytes after them, and all
+    tokens of a column parsed by one :func:`json.loads` of them joined as an array (the
+    stock parser itself: its grammar check and its values). None if a token is not a
+    JSON number or out of range (then :func:`_matches` decides message by message)."""
+    pad = max(len(x) for x in literals) + 16
+    size = end - start
+    lo, hi = int(start.min()), int(end.max())
+    if hi - lo > 2 * int(size.sum()):  # other channels' messages between: gather these
+        e = np.cumsum(size)
+        s = e - size
+        seg = np.zeros(int(e[-1]) + pad, np.uint8)
+        seg[:e[-1]] = buf[np.repeat(start - s, size) + np.arange(int(e[-1]))]
+    else:
+        seg = np.zeros(hi - lo + pad, np.uint8)
+        seg[:hi - lo] = buf[lo:hi]
+        s, e = start - lo, end - lo
+    stops = np.flatnonzero(~_NUMCHARS[seg])  # the padding ends every run
+    ok = np.ones(start.size, dtype=bool)
+    pos, cols = s.copy(), []
+    tokens = []
+    for j, lit in enumerate(literals):
+        if lit:
+            ok &= pos + len(lit) <= e
+            pos = np.where(ok, pos, s)  # (off the rails: read anywhere inside)
+            ok &= _literal_at(seg, pos, lit)
+            pos = pos + len(lit)
+        if j == len(literals) - 1:
+            break
+        length = np.minimum(stops[np.searchsorted(stops, pos)], e) - pos
+        ok &= length > 0
+        tokens.append((pos, np.maximum(length, 0)))
+        pos = pos + np.maximum(length, 0)
+    ok &= pos == e
+    for p, length in tokens:
+        p, length = p[ok], length[ok]
+        step = length + 1
+        first = np.cumsum(step) - step
+        text = seg[np.repeat(p - first, step) + np.arange(int(step.sum()))]
+        text[first + length] = 0x2C  # ","
+        try:
+            vals = json.loads(b"[" + text[:-1].tobytes() + b"]")
+            arr = np.array(vals)
+            if arr.dtype not in (np.int64, np.float64):  # ints past int64: float(int)
+                arr = np.array(vals, dtype=np.float64)
+        except (ValueError, OverflowError, RecursionError, TypeError):
+            return None
+        vals = arr
+        if vals.dtype not in (np.int64, np.float64) or vals.size != p.size:
+            return None
+        col = np.zeros(ok.size, vals.dtype)
+        col[ok] = vals
+        cols.append(col)
+    return ok, cols
+
+
+def _from_columns(doc: Any, plans: Sequence[tuple], log_time: np.ndarray, ok: np.ndarray,
+                  cols: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The plans' ``(t_ns, values)`` from the token columns of :func:`_columns`, as
+    :func:`decode_json` computes them from the token texts."""
+    out = []
+    for fpath, spath in plans:
+        target = _marker(doc, fpath, "field")
+        v = cols[target.index].astype(np.float64)  # float(value): ints exactly rounded
+        if spath is None:
+            out.append((log_time.astype(np.int64), v))
+            continue
+        st = _marker(doc, spath, "stamp field", number=False)
+        if isinstance(st, _Num):
+            tv = cols[st.index].astype(np.float64) * 1e9
+            if not np.all(np.abs(tv[ok]) < 9.2e18):
+                raise Unsupported("stamp out of range")
+            out.append((np.rint(np.where(ok, tv, 0.0)).astype(np.int64), v))
+            continue
+        parts = _sec_nanosec(st)
+        if not all(cols[p.index].dtype == np.int64 for p in parts):
+            raise Unsupported("an integer field is not an integer in every message")
+        sec, ns = (np.where(ok, cols[p.index], 0) for p in parts)
+        if not np.all(np.abs(sec.astype(np.float64) * 1e9 + ns) < 9.2e18):
+            raise Unsupported("stamp out of range")
+        out.append((sec * 1_000_000_000 + ns, v))
+    return out
+
+
+def _marker(doc: Any, path: tuple, what: str, number: bool = True) -> Any:
+    try:
+        got = get_field(doc, path)
+    except KeyError:
+        raise Unsupported(f"{what} not in the template") from None
+    if number and not isinstance(got, _Num):
+        raise Unsupported(f"{what} is not a number")
+    return got
+
+
+def _sec_nanosec(st: Any) -> tuple:
+    """The sec and nanosec (or nsec) markers of a stamp record of the template."""
+    for key in ("nanosec", "nsec"):
+        try:
+            parts = (get_field(st, ("sec",)), get_field(st, (key,)))
+        except KeyError:
+            continue
+        if all(isinstance(p, _Num) and p.is_int for p in parts):
+            return parts
+        break
+    raise Unsupported("stamp record without integer sec/nanosec")
+
+
 def _numbers(buf: np.ndarray, tok: tuple[np.ndarray, np.ndarray], as_int: bool
              ) -> np.ndarray:
     pos, length = tok
@@ -219,6 +345,9 @@ def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: n
         literals, doc = _template(bytes(buf[start[0]:end[0]]))
     except (ValueError, RecursionError):
         raise Unsupported("template is not JSON") from None
+    got = _columns(buf, start, end, literals)
+    if got is not None:
+        return _from_columns(doc, plans_for(doc), log_time, *got), got[0]
     ok, tokens, is_int = _matches(buf, start, end, literals)
     out = []
     for fpath, spath in plans_for(doc):

@@ -31,9 +31,9 @@ from cubli_sysid.io.mcap_scan import (
     example_chunks,
     mapped,
     scan_file,
-    summary_info,
 )
 from cubli_sysid.io.mcap_signals import read_mcap_signals
+from cubli_sysid.io.mcap_summary import summary_info
 from cubli_sysid.io.rosbag2 import LogFile, log_files
 
 __all__ = ["TopicInfo", "field_paths", "inspect_mcap", "read_signals", "summary_topics"]
@@ -44,7 +44,7 @@ def summary_topics(files: Sequence[Path]) -> set[str] | None:
     message; ``None`` if any file lacks a complete summary (no footer or summary, no
     statistics, or fewer channel records than the statistics count), so a damaged file is
     still read record by record. The summary is walked vectorised
-    (:func:`cubli_sysid.io.mcap_scan.summary_info`, its chunk index not parsed): a file of
+    (:func:`cubli_sysid.io.mcap_summary.summary_info`, its chunk index not parsed): a file of
     many small chunks has a chunk index record per chunk."""
     topics: set[str] = set()
     for f in files:

@@ -367,9 +367,10 @@ CHUNK_COMPRESSIONS = ("", "zstd", "lz4")
 def chunk_headers(buf: np.ndarray, pos: np.ndarray, length: np.ndarray) -> dict:
     """The fixed fields of many Chunk records at once (what :func:`parse_chunk` reads, as
     arrays): ``usize``, ``crc``, ``comp`` (index into :data:`CHUNK_COMPRESSIONS`),
-    ``data_start``, ``data_length``, and ``regular``: True where the record is consistent,
-    its compression one of :data:`CHUNK_COMPRESSIONS` and its sizes plausible
-    (:func:`check_plausible`). The others are for :func:`parse_chunk` to word."""
+    ``data_start``, ``data_length``, ``limit`` (:func:`record_limit`) and ``regular``:
+    True where the record is consistent, its compression one of
+    :data:`CHUNK_COMPRESSIONS` and its sizes plausible (:func:`check_plausible`). The
+    others are for :func:`parse_chunk` to word."""
     pos = np.asarray(pos, np.int64)
     length = np.asarray(length, np.int64)
     end = pos + 9 + length
@@ -398,8 +399,10 @@ def chunk_headers(buf: np.ndarray, pos: np.ndarray, length: np.ndarray) -> dict:
     usize = np.where(ok, usize, 0)
     ok &= (comp != 0) | (usize == dlen.astype(np.uint64))
     ok &= usize <= (MAX_CHUNK_RATIO * dlen + 65536).astype(np.uint64)
+    limit = np.where(comp == 0, MAX_CHUNK_RECORDS,  # record_limit of each
+                     np.minimum(MAX_CHUNK_RECORDS, 4096 + MAX_RECORDS_PER_BYTE * dlen))
     return {"usize": usize.astype(np.int64), "crc": crc.astype(np.int64), "comp": comp,
-            "data_start": dat + 8, "data_length": dlen, "regular": ok}
+            "data_start": dat + 8, "data_length": dlen, "limit": limit, "regular": ok}
 
 
 # --------------------------------------------------------------------------- decompression

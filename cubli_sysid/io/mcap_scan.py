@@ -4,7 +4,9 @@
 data-section CRC before anything is decoded, and decompresses each chunk (whole, or in
 bounded pieces if it is large) with its size and CRC checked. Small chunks are batched: their
 decompressed bytes are joined and walked at once (records never cross a chunk, so the join
-is a valid record sequence; every chunk start is checked to be a record start). A chunk that
+is a valid record sequence; every chunk start is checked to be a record start); the headers
+of a run of chunk records are read at once (:func:`chunk_headers`), so a small chunk costs
+one decompression call and one CRC in a tight loop (:meth:`_Chunks.add_run`). A chunk that
 fails any check never gives a value: the file is refused with the chunk's offset, size,
 reason and topics, or, with ``salvage``, the chunk is dropped and reported. A file that
 simply ends early (a recording cut off) gives what was read before the cut, with a warning.
@@ -36,20 +38,17 @@ from cubli_sysid.io.mcap_records import (
     MAX_RECORDS_PER_BYTE,
     OP_CHANNEL,
     OP_CHUNK,
-    OP_CHUNK_INDEX,
     OP_DATA_END,
     OP_FOOTER,
     OP_HEADER,
     OP_MESSAGE,
     OP_MESSAGE_INDEX,
     OP_SCHEMA,
-    OP_STATISTICS,
     PIECE_BYTES,
     ChannelRecord,
     ChunkHeader,
     RecordError,
     SchemaRecord,
-    Walk,
     check_plausible,
     chunk_headers,
     chunk_pieces,
@@ -65,6 +64,7 @@ from cubli_sysid.io.mcap_records import (
     walk_records,
     zstd_context,
 )
+from cubli_sysid.io.mcap_summary import guided_top_walk, summary_index, summary_info
 
 #: Decompressed bytes of small chunks joined into one block.
 BLOCK_BYTES = 32 << 20
@@ -254,116 +254,6 @@ def check_header(name: str, buf: np.ndarray) -> None:
         raise HeaderCut(f"{name}: cut in its header record ({size} bytes)")
 
 
-def summary_info(buf: np.ndarray, chunks: bool = True) -> dict | None:
-    """The summary section of a complete file: ``schemas``, ``channels`` (records),
-    ``chunks`` (chunk offset -> {channel id: message index offset}), ``counts``
-    (statistics: messages per channel), ``channel_count`` (statistics) and ``crc``
-    (``"ok"`` or ``"absent"``); None if the file has no usable summary (no footer, no
-    statistics or chunk index, a summary CRC that fails, or a malformed record in it)."""
-    mv = memoryview(buf)
-    fpos = buf.size - 8 - 29
-    if fpos < 8 or buf[fpos] != OP_FOOTER or bytes(buf[-8:]) != MCAP_MAGIC:
-        return None
-    s_start, _so, crc = struct.unpack_from("<QQI", mv, fpos + 9)
-    if s_start < 8 or s_start > fpos:
-        return None
-    if crc != 0 and zlib.crc32(mv[s_start:fpos + 9 + 16]) != crc:
-        return None
-    w = walk_records(buf, s_start, fpos, limit=1 << 40)
-    if w.error or w.stop != fpos:
-        return None
-    out: dict = {"schemas": {}, "channels": {}, "chunks": {}, "counts": None,
-                 "crc": "ok" if crc else "absent", "summary_start": int(s_start)}
-    if chunks:
-        got = _chunk_indexes(buf, w)
-        if got is None:
-            return None
-        out["chunks"], out["listed_offsets"] = got
-    try:
-        for j in np.flatnonzero(w.op != OP_CHUNK_INDEX).tolist():
-            op, pos, ln = int(w.op[j]), int(w.pos[j]), int(w.length[j])
-            if op == OP_STATISTICS and ln >= 46:
-                out["counts"] = dict(_u16_map(mv, pos + 9 + 42, pos + 9 + ln))
-                (out["channel_count"],) = struct.unpack_from("<I", mv, pos + 9 + 10)
-            elif op == OP_SCHEMA:
-                sc = parse_schema(mv, pos, ln)
-                out["schemas"][sc.id] = sc
-            elif op == OP_CHANNEL:
-                ch = parse_channel(mv, pos, ln)
-                out["channels"][ch.id] = ch
-    except RecordError:
-        return None
-    if out["counts"] is None or (chunks and not out["chunks"]
-                                 and sum(out["counts"].values())):
-        return None
-    return out
-
-
-def _chunk_indexes(buf: np.ndarray, w) -> tuple[dict, np.ndarray] | None:  # noqa: ANN001
-    """Chunk offset -> {channel id: message index offset} of every ChunkIndex record of
-    the summary walk ``w`` (a Walk), read vectorised (None if one is malformed), and every
-    chunk and message index offset listed (an array)."""
-    sel = np.flatnonzero(w.op == OP_CHUNK_INDEX)
-    if not sel.size:
-        return {}, np.empty(0, np.int64)
-    pos, ln = w.pos[sel], w.length[sel]
-    if np.any(ln < 36):
-        return None
-    off = gather(buf, pos + 9 + 16, "<u8").astype(np.int64)
-    mlen = gather(buf, pos + 9 + 32, "<u4").astype(np.int64)
-    if np.any(mlen % 10) or np.any(36 + mlen > ln):
-        return None
-    cnt = mlen // 10
-    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-    at = np.repeat(pos + 9 + 36, cnt) + 10 * (np.arange(int(cnt.sum())) - first)
-    cids = gather(buf, at, "<u2").tolist()
-    mis_a = gather(buf, at + 2, "<u8")
-    mis = mis_a.tolist()
-    out: dict[int, dict[int, int]] = {}
-    k = 0
-    for o, c in zip(off.tolist(), cnt.tolist(), strict=True):
-        out[o] = dict(zip(cids[k:k + c], mis[k:k + c], strict=True))
-        k += c
-    listed = np.concatenate([off, np.minimum(mis_a, np.uint64(1 << 62)).astype(np.int64)])
-    return out, listed
-
-
-def _guided_top_walk(buf: np.ndarray, info: dict | None):  # noqa: ANN202 - Walk or None
-    """The records of the data section (header to the summary), guided by the offsets of
-    the chunks and message indexes the summary lists (:func:`walk_indexed`); None
-    without a usable summary. The footer is appended (the summary was checked)."""
-    if info is None or not info["chunks"]:
-        return None
-    w = walk_indexed(buf, 8, info["summary_start"], info["listed_offsets"], 1 << 62)
-    if w is None:
-        return None
-    fpos = buf.size - 8 - 29
-    return Walk(np.append(w.pos, fpos), np.append(w.op, np.uint8(OP_FOOTER)),
-                np.append(w.length, 20), fpos + 29, "")
-
-
-def _summary_index(info: dict | None, want: Callable[[ChannelRecord], bool]) -> dict | None:
-    """Chunk offset -> channel ids, with the statistics' counts, from a summary whose CRC
-    checks, if some of its channels are not wanted (None otherwise: then no chunk is
-    skipped)."""
-    if info is None or info["crc"] != "ok" or not info["channels"] or not info["chunks"] \
-            or all(want(ch) for ch in info["channels"].values()):
-        return None
-    return {"chunks": {o: set(m) for o, m in info["chunks"].items()},
-            "counts": info["counts"], "schemas": info["schemas"],
-            "channels": info["channels"]}
-
-
-def _u16_map(mv: memoryview, at: int, end: int) -> list[tuple[int, int]]:
-    """A map<uint16, uint64> (uint32 byte length, then 10-byte entries)."""
-    if at + 4 > end:
-        raise RecordError("map length cut")
-    (n,) = struct.unpack_from("<I", mv, at)
-    if n % 10 or n > end - at - 4:
-        raise RecordError("bad map")
-    return [struct.unpack_from("<HQ", mv, at + 4 + 10 * i) for i in range(n // 10)]
-
-
 # --------------------------------------------------------------------------- scanning
 
 
@@ -378,8 +268,8 @@ def scan_file(name: str, buf: np.ndarray, want: Callable[[ChannelRecord], bool],
     """
     check_header(name, buf)
     info = summary_info(buf)
-    index = _summary_index(info, want) if reset is not None else None
-    top = _guided_top_walk(buf, info)
+    index = summary_index(info, want) if reset is not None else None
+    top = guided_top_walk(buf, info)
     if top is None:
         top = walk_records(buf, 8, buf.size, limit=1 << 62, stop_at_footer=True)
     try:
@@ -617,31 +507,35 @@ class _Chunks:
             fast &= h["crc"] != 0
         if self.index is not None:
             fast &= np.array([not self._skippable(p) for p in pos.tolist()], dtype=bool)
-        limits = np.where(h["comp"] == 0, MAX_CHUNK_RECORDS,
-                          np.minimum(MAX_CHUNK_RECORDS,
-                                     4096 + MAX_RECORDS_PER_BYTE * h["data_length"]))
+        limits = h["limit"]
         zstd, crc32, mv = zstd_context(), zlib.crc32, self.mv
-        for k, ok, p, n, comp, a, m, us, crc, lim in zip(
-                ks.tolist(), fast.tolist(), pos.tolist(), ln.tolist(), h["comp"].tolist(),
-                h["data_start"].tolist(), h["data_length"].tolist(), h["usize"].tolist(),
-                h["crc"].tolist(), limits.tolist(), strict=True):
-            data = None
-            if ok:
-                try:
-                    data = (zstd.decompress(mv[a:a + m], max_output_size=max(us, 1))
-                            if comp == 1 else bytes(mv[a:a + m]) if comp == 0 else None)
-                except Exception:  # noqa: BLE001 - worded by add() below
-                    data = None
-            if data is None or len(data) != us or (crc and crc32(data) != crc):
-                self.add(k, p, n, vouched_only)  # the careful path (and its refusal)
-                continue
-            self.report.chunks += 1
-            self.report.chunks_read += 1
-            self.report.crc_checked += crc != 0
-            self.pending.append((None, k, data, lim))
-            self.bytes += us
-            if self.bytes >= BLOCK_BYTES:
-                self.flush()
+        read = checked = 0
+        try:
+            for k, ok, p, n, comp, a, m, us, cap, crc, lim in zip(
+                    ks.tolist(), fast.tolist(), pos.tolist(), ln.tolist(), h["comp"].tolist(),
+                    h["data_start"].tolist(), h["data_length"].tolist(), h["usize"].tolist(),
+                    np.maximum(h["usize"], 1).tolist(), h["crc"].tolist(), limits.tolist(),
+                    strict=True):
+                data = None
+                if ok:
+                    try:
+                        data = (zstd.decompress(mv[a:a + m], max_output_size=cap)
+                                if comp == 1 else bytes(mv[a:a + m]) if comp == 0 else None)
+                    except Exception:  # noqa: BLE001 - worded by add() below
+                        data = None
+                if data is None or len(data) != us or (crc and crc32(data) != crc):
+                    self.add(k, p, n, vouched_only)  # the careful path (and its refusal)
+                    continue
+                read += 1
+                checked += crc != 0
+                self.pending.append((None, k, data, lim))
+                self.bytes += us
+                if self.bytes >= BLOCK_BYTES:
+                    self.flush()
+        finally:  # (a flush may refuse a chunk of the batch and report it)
+            self.report.chunks += read
+            self.report.chunks_read += read
+            self.report.crc_checked += checked
 
     def _skippable(self, pos: int) -> bool:
         """The summary shows the chunk at ``pos`` to hold no wanted channel."""
