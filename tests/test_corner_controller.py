@@ -267,3 +267,24 @@ def test_design_controller_reads_a_fitted_parameter_file(truth, tmp_path):
     ref = lqr_corner(truth)
     assert np.allclose(cf.lqr.K, ref.K, rtol=1e-9, atol=1e-9)
     assert np.allclose(cf.lqr.phi0, corner_equilibrium(truth))
+
+
+def test_edited_balance_point_is_flagged_and_a_too_slow_rate_refused(nominal, truth,
+                                                                     tmp_path):
+    from cubli_sysid.io.controller import check_scales
+
+    scales = check_scales({})  # the defaults
+    lqr = lqr_from_scales(truth, 50.0, scales)
+    path = write_controller(tmp_path / "lqr.toml",
+                            ControllerFile(lqr, truth, scales, "truth.toml"))
+    doc = path.read_text()
+    p0 = float(lqr.phi0[1])
+    assert f"{p0!r}" in doc
+    edited = tmp_path / "edited.toml"
+    edited.write_text(doc.replace(f"{p0!r}", f"{p0 + 0.1!r}", 1))
+    e = read_controller(edited)
+    assert e.lqr.phi0[1] == pytest.approx(p0 + 0.1) and not e.gains_match_design
+    assert read_controller(path).gains_match_design
+    for fs in (0.001, 0.05):  # the unstable corner cannot be held that slowly
+        with pytest.raises(CubliError, match=f"no controller can be designed at fs = {fs:g}"):
+            lqr_corner(nominal, fs)

@@ -302,3 +302,23 @@ def test_monte_carlo_std_of_the_edges_alone(tmp_path):
         assert abs(s["std_ratio"] - 1) < 0.25, (n, s)
         assert s["crb_ratio"] < 1.35, (n, s)
         assert abs(s["bias_over_std"]) < 0.4, (n, s)
+
+
+def test_a_singular_line_of_the_corner_frf_is_left_out_as_in_fit(edges):
+    """As `fit`: a line where the corner FRF's noise covariance is singular is left out
+    with a warning naming it, and the fit equals the one without that line."""
+    import dataclasses
+
+    corner = synthetic_corner_frf()
+    C = corner.cov_noise.copy()
+    v = np.sqrt(np.real(np.diag(C[0])))
+    C[0] = np.outer(v, v)  # rank one at the lowest line
+    bad = dataclasses.replace(corner, cov_noise=C)
+    et = [edge_term(f, k + 1) for k, f in enumerate(edges)]
+    res = fit_joint(et + [corner_term(bad)], start=NOMINAL3D, n_starts=1)
+    ref = fit_joint(et + [corner_term(corner.select_lines(np.arange(1, corner.f.size)))],
+                    start=NOMINAL3D, n_starts=1)
+    assert any(w.startswith("corner: line(s) at") and f"{corner.f[0]:g} Hz left out" in w
+               for w in res.warnings), res.warnings
+    for n in res.free:
+        assert value3d(res.params, n) == pytest.approx(value3d(ref.params, n), rel=1e-10), n

@@ -260,3 +260,9 @@ def test_global_heap_that_would_hang_hdf5_is_refused(tmp_path):
         read_frf(m)
     assert time.perf_counter() - t0 < 5
     read_frf(p)  # the intact file reads
+    # a size that wraps the library's 64-bit pointer arithmetic to a step of 0
+    data = bytearray(p.read_bytes())
+    data[q + 8:q + 16] = (2**64 - 16).to_bytes(8, "little")
+    m.write_bytes(bytes(data))
+    with pytest.raises(CubliError, match="damaged HDF5 global heap"):
+        read_frf(m)

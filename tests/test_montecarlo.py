@@ -320,6 +320,11 @@ def test_cli_options_are_checked_before_any_run(files, cli, tmp_path):
         assert res.code == 2, (extra, res.stdout, res.stderr)
         assert words in res.stderr and res.stderr.count("\n") == 1, (extra, res.stderr)
     assert not (tmp_path / "s.h5").exists()
+    # a scheduler address that is no address: one line, and no study file left behind
+    for addr in ("foo://x", "tcp://127.0.0.1:notaport"):
+        res = cli(*base[:-2], "--runs", "2", "--scheduler", addr)
+        assert res.code == 2 and "is not a Dask scheduler address" in res.stderr
+        assert res.stderr.count("\n") == 1 and not (tmp_path / "s.h5").exists()
 
 
 def test_cli_prints_the_table_and_help_imports_no_dask(files, cli, tmp_path, monkeypatch):
@@ -562,3 +567,44 @@ def _with_record(design, **changes):
     import dataclasses
 
     return dataclasses.replace(design, extra={**design.extra, **changes})
+
+
+def test_damaged_settings_of_a_study_file_are_one_line_errors(files, tmp_path, cli):
+    import json
+    import shutil
+
+    import h5py
+
+    from cubli_sysid.workflows.montecarlo import run_study
+
+    src = tmp_path / "s.h5"
+    run_study(files / "design.h5", src, workers=0, runs=2, seed=5,
+              params_path=files / "true.toml", fit_options=["starts=1"])
+    good = json.loads(h5py.File(src, "r").attrs["settings"])
+    for change, words in [({"model": None}, "settings: model"),
+                          ({"fitted": ["zzz"]}, "settings: fitted"),
+                          ({"runs": "x"}, "settings: runs"),
+                          ({"runs": 3}, "settings: runs")]:
+        bad = tmp_path / "bad.h5"
+        shutil.copy(src, bad)
+        with h5py.File(bad, "r+") as fh:
+            fh.attrs["settings"] = json.dumps({**good, **change})
+        res = cli("report", bad, "-o", tmp_path / "r.html", "--force")
+        assert res.code == 2 and words in res.stderr, (change, res.stderr)
+        assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+
+
+def test_resume_by_another_tool_version_is_refused(files, tmp_path):
+    import h5py
+
+    from cubli_sysid.errors import CubliError
+    from cubli_sysid.workflows.montecarlo import run_study
+
+    out = tmp_path / "s.h5"
+    opts = {"params_path": files / "true.toml", "seed": 5, "fit_options": ["starts=1"]}
+    run_study(files / "design.h5", out, workers=0, runs=2, limit=1, **opts)
+    with h5py.File(out, "r+") as fh:
+        fh.attrs["tool_version"] = "0.0.1"
+    with pytest.raises(CubliError, match="was run by cubli-sysid 0.0.1"):
+        run_study(files / "design.h5", out, workers=0, runs=2, resume=True, **opts)
+

@@ -192,8 +192,15 @@ def lqr_corner(
         A_c = np.block([[A_c, np.zeros((7, 3))], [S @ V / fs, np.eye(3)]])
         B_c = np.vstack([B_c, np.zeros((3, 3))])
         Q_c = scipy.linalg.block_diag(Q_c, Q_i)
-    P = scipy.linalg.solve_discrete_are(A_c, B_c, Q_c, R)
-    Kc = np.linalg.solve(R + B_c.T @ P @ B_c, B_c.T @ P @ A_c)
+    try:
+        if not np.all(np.isfinite(A_c)):
+            raise ValueError("discretised model not finite")
+        P = scipy.linalg.solve_discrete_are(A_c, B_c, Q_c, R)
+        Kc = np.linalg.solve(R + B_c.T @ P @ B_c, B_c.T @ P @ A_c)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise CubliError(f"corner LQR: no controller can be designed at fs = {fs:g} Hz "
+                         f"({exc}); the unstable corner dynamics need a faster rate (the "
+                         "Cubli runs at 50 Hz)") from None
     poles = np.linalg.eigvals(A_c - B_c @ Kc)
     K = Kc[:, :7] @ V.T
     K_i = Kc[:, 7:] if integrator else np.zeros((3, 3))

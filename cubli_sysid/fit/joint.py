@@ -30,6 +30,7 @@ fit, ``K_m`` scales out with every torque and inertia and stays fixed (the datas
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -49,7 +50,7 @@ from cubli_sysid.corner.params import CornerParams
 from cubli_sysid.edge.plant import EDGE_MODEL
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.crb import information_from_frf, scaled_covariance
-from cubli_sysid.fit.estimator import _optimise
+from cubli_sysid.fit.estimator import _drop_singular_lines, _optimise, _single_threaded
 from cubli_sysid.fit.joint_result import JointFitResult, TermResult, joint_validation
 from cubli_sysid.fit.problem import LOG_RANGE, _Problem
 from cubli_sysid.fit.sml import SMLProblem, resolve_cost, sml_weighting_frf
@@ -210,6 +211,7 @@ class _Setup:
     weighting: Weighting
     prob: Any = None
     frf_w: FRFData | None = None
+    left_out: str = ""
 
 
 class _JointProblem:
@@ -363,6 +365,8 @@ def _edge_of(name: str) -> int | None:
 def _prepare(term: JointTerm, cost: str) -> _Setup:
     rows, model_rows, names = _select_outputs(term.frf, term.outputs, term.model)
     cost_key, note = resolve_cost(term.frf, cost)
+    frf, left_out = _drop_singular_lines(term.frf, rows, term.weight)  # as fit_frf
+    term = dataclasses.replace(term, frf=frf) if left_out else term
     w = make_weighting(term.frf, rows, "auto" if term.weight is None else term.weight)
     if w.key == "total":
         raise CubliError(
@@ -370,7 +374,8 @@ def _prepare(term: JointTerm, cost: str) -> _Setup:
             f"do not depend on the errors (sandwich uncertainty); the total-variance "
             f"weighting of {', '.join(names)} needs the single-FRF bootstrap: fit more "
             "outputs or give the noise weighting")
-    return _Setup(term, rows, model_rows, tuple(names), cost_key, note, w)
+    return _Setup(term, rows, model_rows, tuple(names), cost_key, note, w,
+                  left_out=left_out)
 
 
 def _starts(prob: _JointProblem, n_starts: int, seed: int) -> list[tuple[str, np.ndarray]]:
@@ -526,6 +531,7 @@ def predicted_std(stats: Sequence[_TermStats], free: Sequence[str],
             "sandwich": _std(Hinv @ sum(t.Mid for t in sel)[ix] @ Hinv, names)}
 
 
+@_single_threaded
 def fit_joint(
     terms: Sequence[JointTerm],
     start: CornerParams | None = None,
@@ -672,6 +678,7 @@ def _result(prob: _JointProblem, opt, p_hat: CornerParams, stats: Sequence[_Term
                f"did not converge: {opt.res.message}")
     corner = any(t.edge is None for t in terms)
     warnings_, notes = _warnings(p_hat, free, std, at_bound, terms, opt.converged, corner)
+    warnings_ += [f"{s.term.label}: {s.left_out}" for s in prob.setups if s.left_out]
     edges = [i for i, t in enumerate(terms) if t.edge is not None]
     predicted = {"edges": predicted_std(stats, free, edges) if edges else None,
                  "corner": (predicted_std(stats, free, [i for i, t in enumerate(terms)

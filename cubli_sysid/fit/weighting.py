@@ -169,8 +169,7 @@ def make_weighting(frf: FRFData, rows: Sequence[int], weight: str = "auto") -> W
     C = 0.5 * (C + np.conj(np.swapaxes(C, 1, 2)))
     d = np.sqrt(np.real(np.einsum("fii->fi", C)))  # (F, ny)
     Cn = C / (d[:, :, None] * d[:, None, :])  # correlation matrices
-    ev = np.linalg.eigvalsh(Cn)
-    bad = np.flatnonzero(~(ev[:, 0] > 1e-10 * ev[:, -1]))
+    bad = singular_noise_lines(frf, rows)
     if bad.size:
         k = bad[0]
         raise CubliError(

@@ -256,7 +256,8 @@ def controller_from_mapping(doc: Mapping, origin: str = "controller file") -> Co
                          f"(largest |z| {np.abs(lqr.closed_loop_poles).max():.4f})")
     scale = max(np.abs(ref.K).max(), np.abs(ref.K_i).max())
     match = bool(np.abs(ref.K - K).max() <= 1e-6 * scale
-                 and np.abs(ref.K_i - K_i).max() <= 1e-6 * scale)
+                 and np.abs(ref.K_i - K_i).max() <= 1e-6 * scale
+                 and np.abs(np.asarray(phi0) - ref.phi0).max() <= 1e-9)  # balance point
     return ControllerFile(lqr, params, scales, str(design.get("source", "")),
                           str(design.get("source_sha256", "")), str(doc.get("description", "")),
                           match)

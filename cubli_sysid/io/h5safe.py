@@ -106,11 +106,12 @@ def _walk_heap(m, at: int, size: int, p: Path) -> None:  # noqa: ANN001
             return
         idx = int.from_bytes(m[q:q + 2], "little")
         obj = int.from_bytes(m[q + 8:q + 16], "little")
-        need = 16 + ((obj + 7) & ~7) if idx else obj
-        if need == 0:
-            raise CubliError(f"{p}: damaged HDF5 global heap at byte {at} (an object at byte "
-                             f"{q} has size 0, which the HDF5 library would loop on "
-                             "forever); the file is corrupt")
+        # the library's pointer arithmetic is 64-bit: a size near 2**64 wraps to 0 or back
+        need = (16 + ((obj + 7) & ~7) if idx else obj) % 2**64
+        if need == 0 or need >= 2**63:
+            raise CubliError(f"{p}: damaged HDF5 global heap at byte {at} (the object at byte "
+                             f"{q} has a size the HDF5 library would loop on forever); the "
+                             "file is corrupt")
         q += need
 
 

@@ -139,7 +139,36 @@ def read_study(path: str | Path) -> StudyFile:
                     else "f"
                 cols[col] = read_array(g, col, kind=kind, max_elements=MAX_RUNS * 1000)
     runs = _check_runs(cols, free, names, f, path)
+    _check_settings(settings, runs, path)
     return StudyFile(settings, design, runs, f)
+
+
+def study_tool_version(path: str | Path) -> str:
+    """The ``tool_version`` root attribute of a study file ("" when absent)."""
+    with open_h5(path, "study file") as fh:
+        return _attr(fh, "tool_version", str, required=False, default="") or ""
+
+
+def _check_settings(settings: dict, runs: StudyRuns, path: str | Path) -> None:
+    """The settings a report and a resume use: a known model, its outputs, a prior table
+    and the number of runs stored (one-line CubliError naming the key)."""
+    from cubli_sysid.models import MODELS
+
+    model = MODELS.get(settings.get("model")) if isinstance(settings.get("model"), str) \
+        else None
+    if model is None:
+        raise CubliError(f"{path}: settings: model {settings.get('model')!r} is not one of "
+                         f"{', '.join(MODELS)}")
+    fitted = settings.get("fitted")
+    if not (isinstance(fitted, list) and fitted and all(o in model.outputs for o in fitted)):
+        raise CubliError(f"{path}: settings: fitted {fitted!r} is not a list of the "
+                         f"{model.name} model's outputs")
+    if settings.get("prior") is not None and not isinstance(settings.get("prior"), dict):
+        raise CubliError(f"{path}: settings: prior must be a table")
+    n = settings.get("runs")
+    if isinstance(n, bool) or not isinstance(n, int) or n != runs.status.size:
+        raise CubliError(f"{path}: settings: runs {n!r} is not the {runs.status.size} runs "
+                         "stored")
 
 
 def _json_list(g: h5py.Group, name: str, path: str | Path) -> list[str]:

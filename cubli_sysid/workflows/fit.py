@@ -67,19 +67,30 @@ def run_fit(
         raise CubliError(f"the fit of {Path(frf_path).name} failed numerically "
                          f"({type(exc).__name__}: {exc}); check the start values (--params) "
                          "and --fix values") from exc
-    texts = [fit_json_text(result)]
+    write_fit_outputs(out_path, params_out, fit_json_text(result), result, model, "fit",
+                      Path(frf_path).name, force, inputs)
+    return result
+
+
+def write_fit_outputs(out_path, params_out, json_text: str, result, model,  # noqa: ANN001
+                      command: str, source: str, force: bool, inputs) -> None:  # noqa: ANN001
+    """Write a fit JSON and, with ``params_out``, the fitted parameter file of ``model``:
+    both files or neither, renamed into place together once both are written.
+
+    ``result`` has ``params``, ``free``, ``std`` and ``verdict``; ``command`` and
+    ``source`` (the FRF files) are quoted in the parameter file's description.
+    """
+    texts = [json_text]
     if params_out is not None:
-        desc = (f"fitted by cubli-sysid fit from {Path(frf_path).name} "
+        desc = (f"fitted by cubli-sysid {command} from {source} "
                 f"(free: {', '.join(result.free)}; verdict: {result.verdict})")
-        sources = {n: f"fit, std {result.std[n]:.3g} {model.param_info[n].unit}"
+        sources = {n: f"{command}, std {result.std[n]:.3g} {model.param_info[n].unit}"
                    for n in result.free}
         texts.append(model.format(result.params, desc, sources))
-    # both files or neither: renamed into place together once both are written
     outputs = [out_path] + ([params_out] if params_out is not None else [])
     with atomic_outputs(outputs, force=force, inputs=inputs) as tmps:
         for tmp, text in zip(tmps, texts, strict=True):
             tmp.write_text(text, encoding="utf-8")
-    return result
 
 
 #: Exceptions of the numerical libraries that extreme (but accepted) values can raise;

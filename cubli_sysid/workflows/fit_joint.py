@@ -11,7 +11,7 @@ from typing import Any
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.joint import corner_term, edge_term, fit_joint
 from cubli_sysid.fit.joint_result import JointFitResult
-from cubli_sysid.workflows.fit import NUMERICAL_ERRORS, is_numerical_failure
+from cubli_sysid.workflows.fit import NUMERICAL_ERRORS, is_numerical_failure, write_fit_outputs
 
 
 def parse_edges(text: str | Sequence[int] | None, n_edge_files: int) -> list[int]:
@@ -63,7 +63,6 @@ def run_fit_joint(
         Bad files or options (checked before the fit), an unidentifiable free set.
     """
     from cubli_sysid.io.files import (
-        atomic_outputs,
         check_input_file,
         check_output_path,
         require_suffix,
@@ -107,17 +106,8 @@ def run_fit_joint(
             raise
         raise CubliError(f"the joint fit failed numerically ({type(exc).__name__}: {exc}); "
                          "check the start values (--params) and --fix values") from exc
-    texts = [json.dumps(result.to_json_dict(), indent=1, allow_nan=False) + "\n"]
-    if params_out is not None:
-        model = get_model("corner")
-        desc = (f"fitted by cubli-sysid fit-joint from "
-                f"{', '.join(t.frf_file or t.label for t in result.terms)} (free: "
-                f"{', '.join(result.free)}; verdict: {result.verdict})")
-        sources = {n: f"fit-joint, std {result.std[n]:.3g} {model.param_info[n].unit}"
-                   for n in result.free}
-        texts.append(model.format(result.params, desc, sources))
-    outputs = [out_path] + ([params_out] if params_out is not None else [])
-    with atomic_outputs(outputs, force=force, inputs=inputs) as tmps:
-        for tmp, text in zip(tmps, texts, strict=True):
-            tmp.write_text(text, encoding="utf-8")
+    write_fit_outputs(out_path, params_out,
+                      json.dumps(result.to_json_dict(), indent=1, allow_nan=False) + "\n",
+                      result, get_model("corner"), "fit-joint",
+                      ", ".join(t.frf_file or t.label for t in result.terms), force, inputs)
     return result

@@ -176,13 +176,15 @@ def sim_settings(options: Mapping[str, str], params_has_friction: bool,
     no_friction = _bool(options.get("no_friction", "false"), "--sim-option no-friction")
     if no_friction and changes.get("coulomb"):
         raise CubliError("--sim-option coulomb contradicts no-friction")
+    if no_noise:  # as simulate: a noise level given with no-noise is a contradiction
+        for key in ("input_noise", "gyro_noise", "tilt_noise", "wheel_noise"):
+            if changes.get(key):
+                raise CubliError(f"--sim-option {key.replace('_', '-')} contradicts no-noise")
     drawn = {e.name for e in prior.entries}
     if no_friction:
         changes["coulomb"] = 0.0
     elif "coulomb" not in changes and (params_has_friction or "C_c" in drawn):
         changes["coulomb"] = None
-    if "tau" in drawn and "delay" not in changes:
-        changes["delay"] = None
     try:
         settings = dataclasses.replace(SimSettings(), **changes)
     except CubliError as exc:
@@ -553,8 +555,14 @@ def run_study(
     pending = [int(i) for i in np.flatnonzero(study.runs.status == PENDING)]
     if limit is not None:
         pending = pending[:max(0, int(limit))]
-    computed, used = _execute(spec, study, output, pending, workers, scheduler, batch,
-                              progress)
+    try:
+        computed, used = _execute(spec, study, output, pending, workers, scheduler, batch,
+                                  progress)
+    except BaseException:
+        # a new study stopped before its first run (no cluster, Ctrl-C): nothing to keep
+        if not resume and np.all(study.runs.status == PENDING):
+            Path(output).unlink(missing_ok=True)
+        raise
     complete = not np.any(study.runs.status == PENDING)
     return StudyResult(Path(output), study, summarize_study(study), computed, complete, used,
                        time.perf_counter() - t0)
@@ -563,9 +571,18 @@ def run_study(
 def _resumed(output: str | Path, settings: dict, spec: StudySpec) -> StudyFile:
     """The study of ``output``, checked against ``settings`` (all but ``runs`` equal; more
     runs than stored extend it)."""
+    from cubli_sysid import __version__
+    from cubli_sysid.io.study import study_tool_version
+
     old = read_study(output)
-    a = {k: v for k, v in old.settings.items() if k not in ("runs", "tool_version")}
-    b = {k: v for k, v in settings.items() if k not in ("runs", "tool_version")}
+    made_by = study_tool_version(output)
+    if made_by and made_by != __version__:
+        raise CubliError(f"--resume: {output} was run by cubli-sysid {made_by}, this is "
+                         f"{__version__}: its simulator or fit may differ, so the runs "
+                         "would not be one study; resume with that version or start anew")
+    # the design by its content (design_sha256), not its file name
+    a = {k: v for k, v in old.settings.items() if k not in ("runs", "design")}
+    b = {k: v for k, v in settings.items() if k not in ("runs", "design")}
     if _jsonable(a) != _jsonable(b):
         diff = sorted(k for k in set(a) | set(b) if _jsonable(a.get(k)) != _jsonable(b.get(k)))
         raise CubliError(f"--resume: {output} was run with other settings ({', '.join(diff)}"
@@ -650,6 +667,22 @@ def _dask_tasks(client: Any, spec: StudySpec, chunks: list[list[int]],
         client.cancel(futures)
 
 
+
+def _check_address(address: str) -> None:
+    """Refuse a scheduler address Dask cannot parse (scheme, host and port), one line."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, loc = parse_address(address)
+        get_backend(scheme)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(loc)
+    except (ValueError, TypeError) as exc:
+        raise CubliError(f"--scheduler {address!r} is not a Dask scheduler address ({exc}); "
+                         "give e.g. tcp://host:8786") from None
+
 class _client:  # noqa: N801 (a context manager used like a function)
     """A Dask client: connected to ``scheduler``, or on a new ``LocalCluster`` of
     ``workers`` processes (default one per core) that is closed on exit."""
@@ -665,6 +698,8 @@ class _client:  # noqa: N801 (a context manager used like a function)
 
         try:
             if self.scheduler is not None:
+                _check_address(self.scheduler)  # before a Client exists: a half-built one
+                # closes itself when collected, which can hang the next one's start
                 self.client = Client(self.scheduler, timeout="10s")
                 return self.client
             n = self.workers if self.workers is not None else _cores()
@@ -675,7 +710,7 @@ class _client:  # noqa: N801 (a context manager used like a function)
                                             silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
             return self.client
-        except OSError as exc:
+        except OSError as exc:  # unreachable
             self.__exit__(None, None, None)
             where = self.scheduler or "a local cluster"
             raise CubliError(f"cannot start or reach the Dask scheduler ({where}): "

@@ -227,6 +227,14 @@ def run_corner_simulation(
 
         cfile = read_controller(controller_path)
         controller, ctrl = cfile.lqr, cfile.params
+        if not cfile.gains_match_design:
+            import warnings
+
+            from cubli_sysid.errors import CubliWarning
+
+            warnings.warn(f"{controller_path}: its gains or balance point differ from the LQR "
+                          "its weights give on its design parameters (edited by hand?); "
+                          "simulated as written", CubliWarning, stacklevel=2)
     design = read_any_design(design_path) if design_path is not None else None
     try:
         res = simulate_corner(params, design, settings, seed, controller_params=ctrl,
