@@ -18,6 +18,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from cubli_sysid.plots_axes import db_amplitude as _db_amplitude
+from cubli_sysid.plots_axes import grid_axes
 from cubli_sysid.plots_corner import CORNER_PLOTTERS
 from cubli_sysid.plots_study import STUDY_PLOTTERS
 
@@ -34,15 +36,6 @@ COLORS = {
 
 #: Page-sized figure (inches) used for the full-page figures of the report.
 PAGE_FIGSIZE = (8.27, 10.5)
-
-
-def _db_amplitude(x: np.ndarray) -> np.ndarray:
-    """``20 log10 |x|`` with zeros mapped to NaN (not drawn)."""
-    a = np.abs(np.asarray(x))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = 20.0 * np.log10(a)
-    out[~np.isfinite(out)] = np.nan
-    return out
 
 
 def _db_power(v: np.ndarray) -> np.ndarray:
@@ -525,11 +518,7 @@ def frf_grid_figure(
     f = np.asarray(f, dtype=float)
     G = np.asarray(G)
     ny, nu = G.shape[:2]
-    units = list(units) + [""] * (ny - len(units))
-    fig = Figure(figsize=figsize or (8.27, min(2.0 * ny + 1.2, 11.0)))
-    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.07, top=0.93, hspace=0.12,
-                        wspace=0.08)
-    axs = fig.subplots(ny, nu, sharex=True, sharey="row", squeeze=False)
+    fig, axs = grid_axes(ny, nu, outputs, inputs, units, figsize)
     for i in range(ny):
         for j in range(nu):
             ax = axs[i, j]
@@ -540,14 +529,6 @@ def frf_grid_figure(
                 ratio = np.nanmedian(10 * np.log10(var_total[i, j] / var_noise[i, j]))
             ax.text(0.98, 0.95, f"{ratio:+.1f} dB", transform=ax.transAxes, ha="right",
                     va="top", fontsize=6, color=COLORS["ratio"])
-            ax.grid(True, alpha=0.3)
-            ax.tick_params(labelsize=6)
-            if i == 0:
-                ax.set_title(f"from {inputs[j]}", fontsize=8)
-            if j == 0:
-                u = units[i]
-                ax.set_ylabel(f"{outputs[i]}\n[dB re 1 {u}]" if u else outputs[i], fontsize=7)
-        axs[-1, 0].set_xlabel("frequency [Hz]", fontsize=7)
     axs[0, 0].legend([r"$|\hat G|$", r"$\hat\sigma_G$ total", r"$\hat\sigma_{G,n}$ noise"],
                      fontsize=6, loc="lower left", bbox_to_anchor=(0.0, 1.15), ncol=3,
                      frameon=False)

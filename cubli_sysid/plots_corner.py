@@ -13,17 +13,14 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
+from cubli_sysid.plots_axes import db_amplitude as _db
+from cubli_sysid.plots_axes import grid_axes
+
 #: Paper Fig. 8 colours (those of :data:`cubli_sysid.plots.COLORS`).
 _C = {"G": "#2ca02c", "total": "#d62728", "model": "#1f4fb4", "error": "#9467bd"}
 
 #: Line colours of the controllers compared, in order (before, after, ...).
 _RUN_COLORS = ("#d62728", "#1f4fb4", "#2ca02c", "#7f7f7f")
-
-
-def _db(x: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.abs(np.asarray(x))
-        return np.where(a > 0, 20 * np.log10(np.where(a > 0, a, 1.0)), np.nan)
 
 
 def frf_grid_model_figure(
@@ -56,11 +53,7 @@ def frf_grid_model_figure(
     f = np.asarray(f, dtype=float)
     G, Gm = np.asarray(G), np.asarray(G_model)
     ny, nu = G.shape[:2]
-    units = list(units) + [""] * (ny - len(units))
-    fig = Figure(figsize=figsize or (8.27, min(2.0 * ny + 1.2, 11.0)))
-    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.07, top=0.93, hspace=0.12,
-                        wspace=0.08)
-    axs = fig.subplots(ny, nu, sharex=True, sharey="row", squeeze=False)
+    fig, axs = grid_axes(ny, nu, outputs, inputs, units, figsize)
     for i in range(ny):
         for j in range(nu):
             ax = axs[i, j]
@@ -69,15 +62,7 @@ def frf_grid_model_figure(
             ax.semilogx(f, _db(G[i, j] - Gm[i, j]), ".", color=_C["error"], ms=2.0)
             ax.semilogx(f, _db(np.sqrt(np.maximum(var_total[i, j], 0))), "s",
                         color=_C["total"], ms=1.4)
-            ax.grid(True, alpha=0.3)
-            ax.tick_params(labelsize=6)
             ax.xaxis.set_minor_formatter(NullFormatter())
-            if i == 0:
-                ax.set_title(f"from {inputs[j]}", fontsize=8)
-            if j == 0:
-                u = units[i]
-                ax.set_ylabel(f"{outputs[i]}\n[dB re 1 {u}]" if u else outputs[i], fontsize=7)
-    axs[-1, 0].set_xlabel("frequency [Hz]", fontsize=7)
     axs[0, 0].legend([r"$|\hat G|$", "fitted model", r"$|\hat G - G_{model}|$",
                       r"$\hat\sigma_G$ total"], fontsize=6, loc="lower left",
                      bbox_to_anchor=(0.0, 1.15), ncol=4, frameon=False)
