@@ -64,11 +64,33 @@ def machine() -> dict:
             "machine": platform.machine(), "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
+#: Spawns its arguments as a command (stdout to /dev/null, stderr inherited), waits for
+#: it and prints ``exit-code wall-s cpu-s maxrss-KiB`` of that child alone (``wait4``).
+#: Run as ``python -S`` so that its own peak memory, the floor of the child's ``ru_maxrss``,
+#: stays small.
+_LAUNCHER = """
+import os, sys, time
+t = time.perf_counter()
+pid = os.posix_spawnp(sys.argv[1], sys.argv[1:], os.environ,
+                      file_actions=[(os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0)])
+_, status, ru = os.wait4(pid, 0)
+wall = time.perf_counter() - t
+print(os.waitstatus_to_exitcode(status), wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss)
+"""
+
+
 def run_processes(commands: dict[str, list[str]], repeat: int = 5, env: dict | None = None,
                   cwd: str | None = None) -> dict:
     """Whole processes, measured side by side: the commands of ``commands`` run in turn
-    (``repeat`` rounds, so each sees the same machine load), each timed from ``fork`` to
-    exit with its peak resident memory (``ru_maxrss`` of ``wait4``, the child's own).
+    (``repeat`` rounds, so each sees the same machine load), each timed from its spawn to
+    its exit, with its own peak resident memory.
+
+    Each command is spawned by a small launcher process (:data:`_LAUNCHER`), not by this
+    one: Linux carries the spawning process's peak resident memory over into the child's
+    ``ru_maxrss`` (the high-water mark of the address space it was forked from survives
+    ``exec``), so a child of a large benchmark process would report at least that
+    process's peak. The launcher's own peak (about 8 MiB, less than any Python process)
+    is the floor of the figure.
 
     Returns ``{name: {"wall_s": median, "wall_min_s", "wall_max_s", "cpu_s": median
     (user + system of the process, less sensitive to the machine's load than the wall
@@ -77,24 +99,21 @@ def run_processes(commands: dict[str, list[str]], repeat: int = 5, env: dict | N
     """
     import statistics
     import tempfile
-    import time
 
     runs: dict[str, list[tuple[float, float, float]]] = {k: [] for k in commands}
     for _ in range(repeat):
         for name, cmd in commands.items():
             with tempfile.TemporaryFile() as errf:
-                t0 = time.perf_counter()
-                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=errf,
-                                        env=env or ENV, cwd=cwd)
-                _pid, status, usage = os.wait4(proc.pid, 0)
-                wall = time.perf_counter() - t0
-                proc.returncode = os.waitstatus_to_exitcode(status)
-                if proc.returncode != 0:
+                proc = subprocess.run([sys.executable, "-S", "-c", _LAUNCHER, *cmd],
+                                      stdout=subprocess.PIPE, stderr=errf, env=env or ENV,
+                                      cwd=cwd, check=False)
+                fields = proc.stdout.decode().split()
+                if proc.returncode != 0 or len(fields) != 4 or fields[0] != "0":
                     errf.seek(0)
-                    raise RuntimeError(f"{name}: exit {proc.returncode}: "
+                    raise RuntimeError(f"{name}: exit {fields[0] if fields else '?'}: "
                                        f"{errf.read().decode(errors='replace')[-2000:]}")
-            runs[name].append((wall, usage.ru_maxrss / 1024,
-                               usage.ru_utime + usage.ru_stime))
+            wall, cpu, maxrss_kib = float(fields[1]), float(fields[2]), int(fields[3])
+            runs[name].append((wall, maxrss_kib / 1024, cpu))
     out = {}
     for name, rs in runs.items():
         walls = [w for w, _, _ in rs]

@@ -13,10 +13,14 @@ experiment layout (about 640 MiB). r is the design's random-phase multisine (100
   ``--transient lpm``, and ``--transient skip``) and the baseline process (``python -c``:
   the same samples read with bare h5py, realization by realization, each signal
   transformed with ``numpy.fft.rfft`` over its periods, nothing else), run in turn
-  ``--processes`` times, medians of wall and CPU time and of peak memory (``ru_maxrss``).
+  ``--processes`` times, medians of wall and CPU time and of peak memory (each process's
+  own ``ru_maxrss``, through a small launcher: see :func:`_measure.run_processes`).
   Goals: time <= 1.2 x and peak memory <= 1.3 x the baseline process's. A second baseline
-  also transforms each whole record (the FFT the local polynomial method needs), to show
-  how much of the ratio that costs.
+  also transforms each whole record (the FFT the local polynomial method needs), and the
+  floor process reads the samples and computes from them what the transient check or the
+  LPM needs, the periods' spectra and the record's at the LPM's bins, in the one pass
+  ``estimate`` uses (``period_record_bins``), nothing else: what no implementation of
+  the method with these transforms can go below.
 - ``project`` (in-process): :func:`cubli_sysid.workflows.estimate.estimate_logs` on the
   file (segmentation check, transient check, FRF with noise and total covariances),
   writing the FRF file; ``baseline``: the bare read + rfft in-process. Each in a fresh
@@ -109,6 +113,34 @@ with h5py.File(sys.argv[1], "r") as fh:
 print(acc)
 """
 
+#: The floor process of the local polynomial method: the same reads, and from the same
+#: samples every period's spectrum at the lines and the whole record's at the LPM's bins
+#: (:func:`cubli_sysid.frf.banddft.period_record_bins`, the one pass ``estimate`` makes;
+#: the reference's period spectra only), nothing else (no checks, no LPM fit, no FRF, no
+#: file, no command-line start-up).
+FLOOR = """
+import sys
+import h5py
+import numpy as np
+from cubli_sysid.frf.banddft import period_record_bins
+from cubli_sysid.frf.lpm import lpm_setup
+acc = 0.0
+with h5py.File(sys.argv[1], "r") as fh:
+    rg = fh["realizations"]
+    lines = fh["design/lines"][()]
+    setup = None
+    for k in rg:
+        for s in {signals!r}:
+            x = rg[k][s][()]
+            if s == "r":  # the reference: its periods' spectra only (phase alignment)
+                acc += float(np.fft.rfft(x.reshape(-1, {N}), axis=-1)[:, 1].real.sum())
+                continue
+            setup = setup or lpm_setup(lines, {N}, x.size // {N})
+            Xp, Xr = period_record_bins(x, {N}, lines, setup.record_bins)
+            acc += float(Xp[:, 0].real.sum() + Xr[0, 0].real)
+print(acc)
+"""
+
 
 def cli_script() -> str:
     """The ``cubli-sysid`` console script of this interpreter's environment (not a
@@ -133,6 +165,8 @@ def whole_processes(log: Path, out: Path, repeat: int) -> dict:
                                BARE.format(signals=SIGNALS, N=N, record=False), str(log)],
         "baseline_read_rfft_record_rfft": [
             sys.executable, "-c", BARE.format(signals=SIGNALS, N=N, record=True), str(log)],
+        "floor_read_period_and_record_bins": [
+            sys.executable, "-c", FLOOR.format(signals=SIGNALS, N=N), str(log)],
     }
     res = run_processes(cmds, repeat=repeat)
     base = res["baseline_read_rfft"]
@@ -144,6 +178,14 @@ def whole_processes(log: Path, out: Path, repeat: int) -> dict:
     lpm = res["project_estimate"]
     lpm["time_ratio_to_baseline_with_record_fft"] = round(
         lpm["wall_s"] / res["baseline_read_rfft_record_rfft"]["wall_s"], 3)
+    floor = res["floor_read_period_and_record_bins"]
+    for name in ("floor_read_period_and_record_bins", "baseline_read_rfft_record_rfft"):
+        r = res[name]
+        r["time_ratio_to_baseline"] = round(r["wall_s"] / base["wall_s"], 3)
+        r["cpu_ratio_to_baseline"] = round(r["cpu_s"] / base["cpu_s"], 3)
+    for name in ("project_estimate", "project_estimate_skip"):
+        res[name]["time_ratio_to_floor"] = round(res[name]["wall_s"] / floor["wall_s"], 3)
+    res["load_avg_1min_after"] = round(__import__("os").getloadavg()[0], 2)
     return res
 
 

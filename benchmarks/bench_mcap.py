@@ -26,17 +26,19 @@ stock ones). Target: read_signals >= 10 x faster than the stock decoder.
 ``whole_processes`` (issue 16): ``cubli-sysid estimate LOG --design D -o FRF`` against a
 process that decodes every message with the stock ``mcap_ros2`` decoder
 (:data:`STOCK_PROCESS`), run in turn ``--processes`` times (medians of wall and CPU time,
-peak memory); goal >= 40 x. ``estimate_memory``: the estimate's peak of Python
+peak memory), both with their modules' bytecode compiled in a warm-up run
+(:func:`compiled_env`); goal >= 40 x. ``estimate_memory``: the estimate's peak of Python
 allocations (tracemalloc; the memory-mapped log is not counted) against the decoded
 signals (five signals of value and stamp); goal <= 2 x. ``--keep DIR`` keeps (and reuses)
 the log.
 
 ``--layouts`` instead writes the same log in every layout of :data:`LAYOUTS` (lz4 and
 uncompressed chunks, unchunked, without indexes or statistics, without summary, 1 KiB and
-256 B chunks, two channels per topic, rosbag2 message- and file-mode zstd, JSON) and reads
-each with ``read_signals``: wall and CPU time, the reader path, and the ratio to the chunked
-(zstd, 1 MiB) read, whose values each must equal (goal: ratio <= 2). ``--only A,B`` picks
-layouts.
+256 B chunks (zstd, lz4, uncompressed), two channels per topic, rosbag2 message- and
+file-mode zstd, JSON) and reads each with ``read_signals``: wall and CPU time (medians of
+``--repeat`` rounds, the layouts run in turn in each round), the reader path, and the
+ratio to the chunked (zstd, 1 MiB) read, whose values each must equal (goal: ratio <= 2).
+``--only A,B`` picks layouts.
 """
 
 from __future__ import annotations
@@ -172,11 +174,23 @@ LAYOUTS = {
     "unchunked_no_summary": {"use_chunking": False, "cut_summary": True},
     "chunks_1KiB": {"chunk_size": 1024},
     "chunks_256B": {"chunk_size": 256},
+    "chunks_1KiB_lz4": {"chunk_size": 1024, "compression": "lz4"},
+    "chunks_256B_lz4": {"chunk_size": 256, "compression": "lz4"},
+    "chunks_1KiB_none": {"chunk_size": 1024, "compression": "none"},
+    "chunks_256B_none": {"chunk_size": 256, "compression": "none"},
     "two_channels_per_topic": {"two_channels": True},
     "rosbag2_message_mode_zstd": {"message_mode": True},
     "rosbag2_file_mode_zstd": {"file_mode": True},
     "json": {"json": True},
+    "json_numba_loaded": {"json": True},  # numba and the compiled walk loaded before timing
 }
+
+#: Set-up run before the timed read of a layout (outside its time).
+LAYOUT_SETUP = {"json_numba_loaded": (
+    "import numpy as np\nfrom cubli_sysid.io.mcap_json import decode_json\n"
+    "_b = np.frombuffer(bytearray(b'{\"a\":1.5}'), np.uint8)\n"
+    "decode_json(_b, np.array([0]), np.array([9]), np.array([0], np.uint64),"
+    " lambda d: [((\"a\",), None)])\n")}
 
 
 def write_layout(src: Path, dst: Path, opts: dict) -> Path:
@@ -245,30 +259,39 @@ def _json_layout(src: Path, dst: Path) -> Path:
 
 
 def bench_layouts(log: Path, tmp: Path, repeat: int, only: str = "") -> dict:
-    """Each layout of :data:`LAYOUTS` read by ``read_signals``: wall time, reader path and
-    the ratio to the chunked (zstd, 1 MiB) fast path; values compared with the chunked
-    read (sha256 of values and stamps)."""
-    out = {}
+    """Each layout of :data:`LAYOUTS` read by ``read_signals``: wall and CPU time, reader
+    path and the ratio to the chunked (zstd, 1 MiB) fast path; values compared with the
+    chunked read (sha256 of values and stamps). The layouts run in turn, ``repeat`` rounds
+    (each a fresh process), so all see the same machine load; medians."""
+    import statistics
+
     imports = ("import cubli_sysid.io.mcap_read as mr\nimport cubli_sysid.io.ingest\n"
                "from cubli_sysid.io.channels import default_channel_map\n"
                "import mcap.reader, zstandard\n")
     names = ["chunked_zstd_1MiB", *[n for n in only.split(",") if n and n in LAYOUTS
                                      and n != "chunked_zstd_1MiB"]] if only else LAYOUTS
-    for name in names:
-        path = write_layout(log, tmp / f"{name}.mcap", LAYOUTS[name])
-        res = run_job(imports, f"""
-            import hashlib, warnings
-            reps = []
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                sig = mr.read_signals([{str(path)!r}], default_channel_map(), reports=reps)
-            RESULT = {{"reader": sorted({{r.reader for r in reps}}),
-                       "chunks_read": sum(r.chunks_read for r in reps),
-                       "hash": {{s: hashlib.sha256(v.values.tobytes() + v.t_ns.tobytes())
-                                .hexdigest()[:16] for s, v in sig.items()}}}}
-            """, repeat=repeat)
-        out[name] = {"wall_s": res["wall_s"], "cpu_s": res["cpu_s"],
-                     "job_peak_mib": res["job_peak_mib"], **res["result"]}
+    paths = {name: write_layout(log, tmp / f"{name}.mcap", LAYOUTS[name]) for name in names}
+    runs: dict[str, list[dict]] = {name: [] for name in names}
+    for _ in range(repeat):
+        for name, path in paths.items():
+            runs[name].append(run_job(imports + LAYOUT_SETUP.get(name, ""), f"""
+                import hashlib, warnings
+                reps = []
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    sig = mr.read_signals([{str(path)!r}], default_channel_map(), reports=reps)
+                RESULT = {{"reader": sorted({{r.reader for r in reps}}),
+                           "chunks_read": sum(r.chunks_read for r in reps),
+                           "hash": {{s: hashlib.sha256(v.values.tobytes() + v.t_ns.tobytes())
+                                    .hexdigest()[:16] for s, v in sig.items()}}}}
+                """, repeat=1))
+    out = {}
+    for name, rs in runs.items():
+        out[name] = {"wall_s": round(statistics.median(r["wall_s"] for r in rs), 4),
+                     "cpu_s": round(statistics.median(r["cpu_s"] for r in rs), 4),
+                     "job_peak_mib": max(r["job_peak_mib"] for r in rs), "runs": len(rs),
+                     **rs[0]["result"],
+                     "same_values_every_run": all(r["result"] == rs[0]["result"] for r in rs)}
     base = dict(out["chunked_zstd_1MiB"])
     for r in out.values():
         r["ratio_to_chunked_fast"] = round(r["wall_s"] / base["wall_s"], 2)
@@ -301,19 +324,38 @@ print({t: len(v) for t, v in vals.items()})
 """.replace("TOPICS", repr(TOPICS))
 
 
+def compiled_env(tmp: Path) -> dict:
+    """The benchmarks' environment with a bytecode cache in ``tmp`` (``PYTHONPYCACHEPREFIX``;
+    ``PYTHONDONTWRITEBYTECODE`` dropped): modules are compiled once, in a warm-up run, as
+    an installed package's are at installation, not in every measured process."""
+    from _measure import ENV
+
+    env = {k: v for k, v in ENV.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+    return env
+
+
 def whole_processes(log: Path, design: Path, out: Path, repeat: int, info: dict) -> dict:
     """``cubli-sysid estimate`` of the log against the stock-decoder process, whole
     processes in turn (:func:`_measure.run_processes`), medians; and the in-process peak
-    of the estimate's Python allocations (tracemalloc) against the decoded signals."""
+    of the estimate's Python allocations (tracemalloc) against the decoded signals.
+
+    Both run with their modules compiled beforehand (:func:`compiled_env`: one warm-up
+    estimate, and an import of the stock decoder's modules)."""
+    import subprocess
+
     from _measure import run_processes
 
     exe = Path(sys.executable).parent / "cubli-sysid"
     exe = str(exe) if exe.exists() else (shutil.which("cubli-sysid") or "cubli-sysid")
+    env = compiled_env(out.parent)
+    project = [exe, "estimate", str(log), "--design", str(design), "-o", str(out), "--force"]
+    for cmd in (project, [sys.executable, "-c", "import mcap.reader, mcap_ros2.decoder"]):
+        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
     res = run_processes({
-        "project_estimate": [exe, "estimate", str(log), "--design", str(design), "-o",
-                             str(out), "--force"],
+        "project_estimate": project,
         "stock_decoder": [sys.executable, "-c", STOCK_PROCESS, str(log)],
-    }, repeat=repeat)
+    }, repeat=repeat, env=env)
     res["speedup_estimate_over_stock"] = round(
         res["stock_decoder"]["wall_s"] / res["project_estimate"]["wall_s"], 1)
     res["cpu_speedup_estimate_over_stock"] = round(

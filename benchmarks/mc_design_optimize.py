@@ -27,6 +27,19 @@ Run by hand::
     python benchmarks/mc_design_optimize.py --target Theta_w,l_h     # 200 runs each
     python benchmarks/mc_design_optimize.py --criterion D --runs 100
     python benchmarks/mc_design_optimize.py --target C_w --coulomb 0  # linear plant
+
+``--corner`` checks ``design --optimize --inputs 3`` the same way, through the commands'
+workflows: a pilot flat corner experiment (``design --inputs 3``, ``simulate --mode
+corner`` on the nominal plant with the simulator's default settings, ``estimate``, ``fit``)
+gives the prior and the noise level; :func:`~cubli_sysid.fit.design_optimal3d.optimal_design3d`
+the optimized design and its flat comparison (same phases, same rms per wheel), both
+written as design files; then ``cubli-sysid montecarlo`` (:func:`run_study`, the local Dask
+cluster) of each with the same study seed (the same noise in run i of both). ``--keep DIR``
+keeps the design and study files (``cubli-sysid report DIR/study-optimized.h5`` shows the
+predicted beside the Monte Carlo std)::
+
+    python benchmarks/mc_design_optimize.py --corner --target c_1,c_2,c_3 --runs 100
+    python benchmarks/mc_design_optimize.py --corner --target c_1,c_2,c_3 --floor 0.01
 """
 
 from __future__ import annotations
@@ -89,6 +102,89 @@ def _boot_ratio(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 1)
     return np.percentile(ratios, [5, 95], axis=0).T.tolist()
 
 
+def _corner_pilot(seed: int) -> tuple:
+    """The pilot corner experiment: its fit (the prior) and its FRF (the noise level)."""
+    from cubli_sysid.corner.design import CornerDesign
+    from cubli_sysid.corner.params import NOMINAL3D
+    from cubli_sysid.corner.plant import CORNER_MODEL
+    from cubli_sysid.corner.simulation import simulate_corner
+    from cubli_sysid.excitation.orthogonal import design_orthogonal
+    from cubli_sysid.io.corner_ingest import CornerExperiments, estimate_corner_frf
+
+    d = CornerDesign.of(design_orthogonal(3, seed=seed))
+    sim = simulate_corner(NOMINAL3D, d, seed=seed, engine="numba")
+    exps = [[{} for _ in range(3)] for _ in range(d.realizations)]
+    for info, sig in zip(sim.info, sim.realizations, strict=True):
+        exps[info["realization"]][info["experiment"]] = sig
+    frf = estimate_corner_frf(CornerExperiments(d, exps, {}), outputs=CORNER_MODEL.outputs)
+    return fit_frf(frf, model=CORNER_MODEL), frf
+
+
+def corner_main(args: argparse.Namespace) -> None:
+    """The ``--corner`` check (module docstring)."""
+    import tempfile
+    from pathlib import Path
+
+    from cubli_sysid.corner.plant import CORNER_MODEL
+    from cubli_sysid.fit.design_optimal3d import (
+        DEFAULT_FLOOR3D,
+        noise_from_frf3d,
+        optimal_design3d,
+    )
+    from cubli_sysid.io.design3d import write_design3d
+    from cubli_sysid.workflows.montecarlo import run_study
+
+    targets = tuple(t for t in args.target.split(",") if t)
+    criterion = "targets" if targets else args.criterion
+    t0 = time.perf_counter()
+    prior_fit, frf = _corner_pilot(7)
+    floor = DEFAULT_FLOOR3D if args.floor is None else args.floor
+    opt = optimal_design3d(CORNER_MODEL, prior_fit.params, prior_fit.free,
+                           noise_from_frf3d(frf), criterion, targets, floor=floor,
+                           seed=args.seed)
+    keep = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="mc-design3d-"))
+    keep.mkdir(parents=True, exist_ok=True)
+    est, studies = {}, {}
+    for name, design in (("optimized", opt.design), ("flat", opt.flat)):
+        path = write_design3d(keep / f"design-{name}.h5", design, force=True)
+        res = run_study(path, keep / f"study-{name}.h5", workers=args.workers, force=True,
+                        runs=args.runs, seed=args.seed)
+        ok = res.study.runs.status == 1
+        est[name] = res.study.runs.estimate[ok]
+        studies[name] = {"runs_done": int(ok.sum()), "seconds": round(res.seconds, 1)}
+    n = min(len(est["optimized"]), len(est["flat"]))
+    est_o, est_f = est["optimized"][:n], est["flat"][:n]
+    emp_o, emp_f = est_o.std(0, ddof=1), est_f.std(0, ddof=1)
+    ci = _boot_ratio(est_o, est_f)
+    free = opt.info.names
+    checked = targets if targets else free
+    params = {}
+    for j, p in enumerate(free):
+        pred = float(opt.std[j] / opt.std_flat[j])
+        emp = float(emp_o[j] / emp_f[j])
+        params[p] = {
+            "predicted_ratio": round(pred, 4), "empirical_ratio": round(emp, 4),
+            "empirical_ratio_90ci": [round(v, 4) for v in ci[j]],
+            "ratio_check": round(emp / pred, 4),
+            "ratio_check_ok": bool(abs(emp / pred - 1) <= 0.15) if p in checked else None,
+            "empirical_over_predicted_optimized": round(float(emp_o[j] / opt.std[j]), 4),
+            "empirical_over_predicted_flat": round(float(emp_f[j] / opt.std_flat[j]), 4),
+        }
+    power = 0.5 * opt.design.amplitudes**2
+    print(json.dumps({
+        "benchmark": "design --optimize --inputs 3: predicted vs Monte Carlo std ratio",
+        "criterion": criterion, "targets": list(targets), "free": list(free),
+        "floor": floor, "runs_per_design": args.runs, "studies": studies,
+        "files": str(keep) if args.keep else None,
+        "rms_r_per_wheel": np.sqrt(power.sum(1)).round(6).tolist(),
+        "rms_current_optimized": opt.info.current_rms(power).round(6).tolist(),
+        "rms_current_flat": opt.info.current_rms(0.5 * opt.flat.amplitudes**2).round(6).tolist(),
+        "parameters": params,
+        "all_checked_ok": all(params[p]["ratio_check_ok"] for p in checked),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }, indent=2))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200, help="experiments per design")
@@ -98,7 +194,17 @@ def main() -> None:
                     help="wheel Coulomb torque [N m] (default: the simulator's)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=20_000)
+    ap.add_argument("--corner", action="store_true",
+                    help="check design --optimize --inputs 3 (module docstring)")
+    ap.add_argument("--floor", type=float, default=None,
+                    help="--corner: smallest line power, fraction of the flat design's "
+                    "(default DEFAULT_FLOOR3D, 0.1)")
+    ap.add_argument("--keep", default="", help="--corner: directory for the design and "
+                    "study files (default a temporary one)")
     args = ap.parse_args()
+    if args.corner:
+        corner_main(args)
+        return
     settings = SimSettings() if args.coulomb is None else SimSettings(coulomb=args.coulomb)
     targets = tuple(t for t in args.target.split(",") if t)
     criterion = "targets" if targets else args.criterion

@@ -13,7 +13,14 @@ data:
 - ``default/paper``: the same FRF with the paper's cost (eq. 31);
 - ``default/paper/skip``: eq. 31 on the skip FRF (the behaviour before the LPM);
 - ``g2/sml``, ``g2/paper``: omega_h alone with the total variance, Theta_w held (the
-  paper's G2 fit), on the LPM FRF.
+  paper's G2 fit), on the LPM FRF;
+- ``default/rank1``: a prototype, not a ``fit_frf`` option: the default free parameters
+  with fixed weights at the default fit's estimate, the noise covariance plus the
+  friction's distortion as a rank-one input-referred term (:func:`rank_one_covariance`).
+
+Under nonlinear distortions the fits are also compared with the best linear
+approximation (:func:`bla_targets`: the mean of the runs' FRFs fitted with the Monte
+Carlo's own covariance, and with the mean noise covariance as the weight).
 
 Per fit and free parameter it reports the bias of the mean over the empirical std of the
 estimates (against the linearised truth: the plant's ``C_w`` plus the Bussgang damping of
@@ -68,13 +75,16 @@ OUTPUTS = ("theta_h", "omega_h", "omega_w")
 FITS = {
     "default": {"outputs": None, "weight": None, "fixed": None},
     "g2": {"outputs": ["omega_h"], "weight": "total", "fixed": {"Theta_w": TRUE.Theta_w}},
+    "total": {"outputs": None, "weight": "total", "fixed": None},
 }
 #: (name, FRF, fit configuration, cost)
 RUNS = (("default/sml", "lpm", "default", "sml"),
         ("default/paper", "lpm", "default", "paper"),
         ("default/paper/skip", "skip", "default", "paper"),
         ("g2/sml", "lpm", "g2", "sml"),
-        ("g2/paper", "lpm", "g2", "paper"))
+        ("g2/paper", "lpm", "g2", "paper"),
+        ("default/rank1", "lpm", "default", "rank1"),
+        ("total/sml", "lpm", "total", "sml"))
 
 
 def run_one(job: tuple) -> dict:
@@ -89,16 +99,23 @@ def run_one(job: tuple) -> dict:
     out: dict = {"truth": sim.experiment.metadata["true_params_linear"], "frf": {},
                  "fits": {}}
     frfs = {k: estimate_frf(design, reals, transient=k) for k in ("lpm", "skip")}
+    out["frf_data"] = frfs["lpm"]
     for k, frf in frfs.items():
         tr = frf.quality["transient_removal"]["signals"]
         out["frf"][k] = {"G": frf.G[:, 0], "var_noise": frf.var_noise[:, 0],
                          "var_total": frf.var_total[:, 0],
                          "flag": [bool(tr[s]["significant"]) for s in OUTPUTS],
-                         "level_db": [tr[s]["level_db"] for s in OUTPUTS]}
+                         "level_db": [tr[s]["level_db"] for s in OUTPUTS],
+                         "statistic": [tr[s]["statistic"] for s in OUTPUTS]}
     if case["frf_only"]:
         return out
+    results: dict = {}
     for name, fk, cfg, cost in RUNS:
-        res = fit_frf(frfs[fk], cost=cost, n_starts=case["starts"], **FITS[cfg])
+        if cost == "rank1":  # the prototype weighting, at the default fit's estimate
+            res = rank_one_fit(frfs[fk], results["default/sml"].params)
+        else:
+            res = fit_frf(frfs[fk], cost=cost, n_starts=case["starts"], **FITS[cfg])
+        results[name] = res
         u, v = res.uncertainty, res.validation
         out["fits"][name] = {
             "free": list(res.free), "est": [getattr(res.params, n) for n in res.free],
@@ -111,6 +128,41 @@ def run_one(job: tuple) -> dict:
             "nonlinear": bool(v["nonlinear"]), "method": u["method"],
             "converged": bool(res.converged)}
     return out
+
+
+def rank_one_covariance(frf, p) -> np.ndarray:
+    """Covariance of G (F, 3, 3) at the model ``p`` with the wheel friction's distortion
+    as an input-referred disturbance: the noise covariance of the equation error at the
+    model plus ``s_k G G^H``. The friction torque acts where the motor torque does, so its
+    distortion adds to the output ``G d``: rank one along G (the Monte Carlo's total minus
+    noise covariance is, to 1e-3). ``s_k`` is the total covariance's variance along G
+    minus the noise's, smoothed over the lines by a cubic in log f fitted to its log (the
+    3-dof values biased by ``E log Gamma(3)/3 = -0.176``). A prototype for issue 17 (not a
+    ``fit_frf`` option): fitted with fixed weights by :func:`rank_one_fit`."""
+    g = edge.frf_sampled(p, frf.f, frf.fs).T  # (F, 3)
+    M = np.concatenate([-g[:, :, None], np.broadcast_to(np.eye(3), (g.shape[0], 3, 3))], 2)
+    u2 = np.abs(frf.U_R[0, 0])[:, None, None] ** 2
+    cn, ct = (np.einsum("fij,fjk,flk->fil", M, c[:, 0], np.conj(M)) / u2
+              for c in (frf.spectra_cov_noise, frf.spectra_cov_total))
+    ni = np.linalg.inv(cn)
+    a = np.real(np.einsum("fi,fij,fj->f", np.conj(g), ni, g))
+    t = np.real(np.einsum("fi,fij,fjk,fkl,fl->f", np.conj(g), ni, ct, ni, g)) / a**2
+    x = np.log(frf.f)
+    t_s = np.exp(np.polyval(np.polyfit(x, np.log(t) + 0.1758, 3), x))
+    s_k = np.clip(t_s - 1.0 / a, 0.0, None)
+    return cn + s_k[:, None, None] * np.einsum("fi,fj->fij", g, np.conj(g))
+
+
+def rank_one_fit(frf, p):
+    """The default free parameters fitted with the fixed weights of
+    :func:`rank_one_covariance` at ``p`` (``fit_frf``, paper cost, from ``p``)."""
+    import dataclasses
+
+    C = rank_one_covariance(frf, p)
+    v = np.real(np.einsum("fii->if", C))[:, None, :]
+    frf_w = dataclasses.replace(frf, cov_noise=C, var_noise=v, spectra_cov_noise=None,
+                                spectra_cov_total=None)
+    return fit_frf(frf_w, start=p, cost="paper", weight="noise", n_starts=1)
 
 
 def _mc_crb(G: np.ndarray, truth: dict, rows: list[int], free: list[str],
@@ -141,6 +193,8 @@ def summarize_frfs(recs: list[dict]) -> dict:
         emp = np.var(G, axis=0, ddof=1)
         bias = np.abs(G.mean(0) - G0) / np.sqrt(emp)
         flag = np.array([r["frf"][k]["flag"] for r in recs]).mean(0)
+        stat = np.array([[np.nan if x is None else x for x in r["frf"][k]["statistic"]]
+                         for r in recs])
         level = np.array([[x if x is not None else np.nan for x in r["frf"][k]["level_db"]]
                           for r in recs])
         out[k] = {o: {
@@ -153,9 +207,84 @@ def summarize_frfs(recs: list[dict]) -> dict:
                                                      2 * bias[i].size)),
             "transient_flag_fraction": float(flag[i]),
             "transient_level_db_mean": float(np.nanmean(level[:, i])),
+            "transient_statistic_median": float(np.nanmedian(stat[:, i])),
+            "transient_statistic_q99": float(np.nanquantile(stat[:, i], 0.99)),
+            "var_noise_over_scatter_lines1_4": [float(x) for x in vn[i, :4] / emp[i, :4]],
         } for i, o in enumerate(OUTPUTS)}
     out["bias_standard_error"] = float(1 / np.sqrt(len(recs)))
     return out
+
+
+def bla_targets(recs: list[dict], free: list[str]) -> dict:
+    """The asymptotic targets of the default fit under nonlinear distortions.
+
+    The best linear approximation (BLA) is the mean of the runs' LPM FRFs; the model is
+    fitted to it (``fit_frf``, paper cost, fixed weights) twice: weighted by the Monte
+    Carlo's own covariance of G over the runs (``oracle``: what an estimator that knew the
+    total covariance converges to) and by the mean of the runs' noise covariances
+    (``noise``: the weighting the default fit uses). Returns per weighting the fitted
+    values, the cost and its expectation for an exact model (``ny F - n / 2``, in units of
+    the mean's covariance)."""
+    import dataclasses
+
+    frf0 = recs[0]["frf_data"]
+    G = np.array([r["frf_data"].G for r in recs])  # (runs, 3, 1, F)
+    n = G.shape[0]
+    Gm = G.mean(0)
+    d = (G - Gm)[:, :, 0]
+    sig = np.einsum("rif,rjf->fij", d, np.conj(d)) / (n - 1) / n
+    cn = np.mean([r["frf_data"].cov_noise for r in recs], axis=0) / n
+    out = {"distortion": _distortion_shape(sig - cn, cn, Gm[:, 0].T)}
+    for key, C in (("oracle", sig), ("noise", cn)):
+        v = np.real(np.einsum("fii->if", C))[:, None, :]
+        frf = dataclasses.replace(frf0, G=Gm, Y_R=Gm * frf0.U_R[0, 0], cov_noise=C,
+                                  cov_total=C, var_noise=v, var_total=v,
+                                  G_realizations=None, spectra_cov_noise=None,
+                                  spectra_cov_total=None)
+        res = fit_frf(frf, start=TRUE, free=free, cost="paper", weight="noise", n_starts=1)
+        out[key] = {"values": {k: float(getattr(res.params, k)) for k in free},
+                    "cost": float(res.cost),
+                    "exact_model_cost": float(3 * Gm.shape[-1] - len(free) / 2)}
+    return out
+
+
+def _distortion_shape(D: np.ndarray, N: np.ndarray, g: np.ndarray) -> dict:
+    """How far the distortion covariance ``D`` (total minus noise, (F, 3, 3)) is rank one
+    along G (``g`` (F, 3)): the largest ratio of its second to its first eigenvalue, the
+    smallest alignment ``|<v_1, g>| / |g|`` over the lines, and its size along G over the
+    noise's there (``g^H N^-1 D N^-1 g / g^H N^-1 g``, per line)."""
+    lam, V = np.linalg.eigh(D)
+    gn = g / np.linalg.norm(g, axis=1, keepdims=True)
+    align = np.abs(np.einsum("fi,fi->f", np.conj(V[:, :, -1]), gn))
+    ni = np.linalg.inv(N)
+    a = np.real(np.einsum("fi,fij,fj->f", np.conj(g), ni, g))
+    b = np.real(np.einsum("fi,fij,fjk,fkl,fl->f", np.conj(g), ni, D, ni, g))
+    return {"second_over_first_max": float(np.max(np.abs(lam[:, 1]) / lam[:, 2])),
+            "alignment_min": float(align.min()),
+            "over_noise_along_G": [float(x) for x in b / a]}
+
+
+def _bla_stats(bla: dict, name: str, est: np.ndarray, std: np.ndarray, t95: np.ndarray,
+               truth: float) -> dict:
+    """Bias and coverage against the oracle BLA target (:func:`bla_targets`), the offset
+    of that target from the (linearised) plant and the bias the noise weighting predicts
+    (its BLA target's offset), all over the empirical std of ``est``."""
+    emp = est.std(ddof=1)
+    t_or, t_no = bla["oracle"]["values"][name], bla["noise"]["values"][name]
+    return {"bias_over_std_bla": float((est.mean() - t_or) / emp),
+            "coverage_95_bla": float(np.mean(np.abs(est - t_or) <= t95 * std)),
+            "bla_target_minus_truth_over_std": float((t_or - truth) / emp),
+            "noise_weighted_bla_target_over_std": float((t_no - t_or) / emp)}
+
+
+def _on_truth(est: np.ndarray, truth: np.ndarray) -> dict:
+    """Slope and correlation of the estimates on the runs' own (linearised) truths, where
+    those vary (``C_w`` under friction: the equivalent damping of each run)."""
+    if np.ptp(truth) <= 0:
+        return {}
+    c = np.cov(est, truth)
+    return {"slope_on_truth": float(c[0, 1] / c[1, 1]),
+            "correlation_with_truth": float(c[0, 1] / np.sqrt(c[0, 0] * c[1, 1]))}
 
 
 def summarize_fits(recs: list[dict]) -> dict:
@@ -163,6 +292,7 @@ def summarize_fits(recs: list[dict]) -> dict:
     out = {}
     truth = [r["truth"] for r in recs]
     mean_truth = {k: float(np.mean([t[k] for t in truth])) for k in truth[0]}
+    bla = bla_targets(recs, recs[0]["fits"]["default/sml"]["free"])
     for name, fk, cfg, _cost in RUNS:
         fr = [r["fits"][name] for r in recs]
         free = fr[0]["free"]
@@ -172,7 +302,7 @@ def summarize_fits(recs: list[dict]) -> dict:
         t95 = np.array([x["t95"] for x in fr])[:, None]
         err = est - tv
         emp = est.std(0, ddof=1)  # scatter of the estimates (as the reported std claims)
-        rows = [0, 1, 2] if cfg == "default" else [1]
+        rows = [1] if cfg == "g2" else [0, 1, 2]
         G = np.array([r["frf"][fk]["G"] for r in recs])
         crb_mc = _mc_crb(G, mean_truth, rows, free)
         cost, exp_ = np.array([x["cost"] for x in fr]), np.array([x["expected"] for x in fr])
@@ -185,6 +315,13 @@ def summarize_fits(recs: list[dict]) -> dict:
                 "std_over_crb_mc": float(emp[j] / crb_mc[n]),
                 "std_over_crb_reported": float(emp[j] / np.sqrt(np.mean(crb_rep[:, j] ** 2))),
                 "empirical_std": float(emp[j]), "crb_mc": crb_mc[n],
+                "error_std_ratio": float(err[:, j].std(ddof=1)
+                                         / np.sqrt(np.mean(std[:, j] ** 2))),
+                "variance_dispersion": float(np.var(std[:, j] ** 2)
+                                             / np.mean(std[:, j] ** 2) ** 2),
+                **_on_truth(est[:, j], tv[:, j]),
+                **(_bla_stats(bla, n, est[:, j], std[:, j], t95[:, 0], mean_truth[n])
+                   if cfg != "g2" else {}),
             } for j, n in enumerate(free)},
             "cost_ratio": float(cost.mean() / exp_.mean()),
             "z_mean": float(z.mean()), "z_std": float(z.std(ddof=1)),
@@ -197,6 +334,7 @@ def summarize_fits(recs: list[dict]) -> dict:
                                                          for x in fr])),
             "converged_fraction": float(np.mean([x["converged"] for x in fr])),
         }
+    out["bla"] = bla
     return out
 
 

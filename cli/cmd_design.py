@@ -61,8 +61,9 @@ def design(
     force: bool = typer.Option(False, "--force", help="Replace existing output files."),
     optimize: bool = typer.Option(
         False, "--optimize",
-        help="Edge: choose the amplitude per line that minimises a criterion of the "
-             "predicted parameter covariance (at --rms, within --max-current).",
+        help="Choose the amplitude per line (and per wheel with --inputs 3) that minimises "
+             "a criterion of the predicted parameter covariance (at --rms, within "
+             "--max-current).",
     ),
     criterion: str | None = typer.Option(
         None, "--criterion", help="With --optimize: D (log det, default) or A (sum of the "
@@ -72,14 +73,15 @@ def design(
         help="With --optimize: minimise the relative variances of these parameters."),
     prior: Path | None = typer.Option(
         None, "--prior", help="With --optimize: parameter TOML or fit JSON of the prior plant "
-        "(default nominal)."),
+        "(default nominal; a corner file or fit with --inputs 3)."),
     noise_frf: Path | None = typer.Option(
         None, "--noise-frf", help="With --optimize: a previous FRF file whose noise covariance "
-        "sets the noise level (default: the simulator's noise settings)."),
+        "sets the noise level (default: the simulator's noise settings; required with "
+        "--inputs 3)."),
     free: str | None = typer.Option(
         None, "--free", metavar="NAME,NAME",
         help="With --optimize: free parameters (default: the prior fit's, else "
-             "C_w,Theta,Theta_w,l_h)."),
+             "C_w,Theta,Theta_w,l_h; with --inputs 3 all but K_m_1..3)."),
 ) -> None:
     """Design a random-phase multisine excitation and write it (with optional exports)."""
     from cubli_sysid.workflows.design import make_design_files
@@ -117,13 +119,18 @@ def _optimize(optimize: bool, given: list[str], output: str, export: list[str], 
 
     if not optimize:
         raise CubliError(f"{given[0]} only applies with --optimize")
-    if inputs != 1:
-        raise CubliError("--optimize designs edge experiments only (--inputs 1)")
+    if inputs not in (1, 3):
+        raise CubliError(f"--optimize designs edge (--inputs 1) or corner (--inputs 3) "
+                         f"experiments, got --inputs {inputs}")
     if options.get("amplitude_spectrum") is not None:
         raise CubliError("--amplitudes cannot be combined with --optimize (the optimization "
                          "chooses the amplitudes)")
     if target is not None and not _names(target):
         raise CubliError("--target: no parameter given")
+    if inputs == 3:
+        from cubli_sysid.workflows.design_optimize import make_optimized_design3d_files
+
+        make_optimized_design_files = make_optimized_design3d_files  # noqa: N806
     result = make_optimized_design_files(
         output, export=export, force=force, criterion=criterion, targets=_names(target),
         prior=prior, noise_frf=noise_frf, free=_names(free) or None, **options)
@@ -135,10 +142,13 @@ def _print_prediction(result) -> None:  # noqa: ANN001
     import numpy as np
     from rich.table import Table
 
-    from cubli_sysid.edge.plant import EDGE_MODEL
-
     o = result.optimal
     p, p_flat = 0.5 * o.design.amplitudes**2, 0.5 * o.flat.amplitudes**2
+    corner = p.ndim == 2
+    if corner:
+        from cubli_sysid.corner.plant import CORNER_MODEL as model
+    else:
+        from cubli_sysid.edge.plant import EDGE_MODEL as model
     what = {"D": "D-optimal (log det of the relative covariance)",
             "A": "A-optimal (sum of the relative variances)",
             "targets": f"sum of the relative variances of {', '.join(o.targets)}"}[o.criterion]
@@ -149,21 +159,30 @@ def _print_prediction(result) -> None:  # noqa: ANN001
     info.add_row("prior", result.prior_source)
     info.add_row("noise", str(o.design.extra.get("optimized_noise_frf", "?")) + ", outputs "
                  + ", ".join(o.design.extra.get("optimized_outputs", [])))
-    info.add_row("rms of r", f"{np.sqrt(p.sum()):.4g} A (flat design at the same rms)"
-                 + (f", scaled by {o.rms_scale:.4g} for --max-current" if o.rms_scale < 1
+    scale = np.atleast_1d(o.rms_scale)
+    rms_r = np.sqrt(np.atleast_2d(p).sum(-1))
+
+    def each(v) -> str:  # noqa: ANN001
+        return ", ".join(f"{x:.4g}" for x in np.atleast_1d(v))
+
+    info.add_row("rms of r", f"{each(rms_r)} A (flat design at the same rms"
+                 + (" per wheel)" if corner else ")")
+                 + (f", scaled by {each(scale)} for --max-current" if np.any(scale < 1)
                     else ""))
-    info.add_row("rms of u", f"{o.info.current_rms(p):.4g} A optimized, "
-                 f"{o.info.current_rms(p_flat):.4g} A flat (excited part, closed loop)")
-    top = np.argsort(p)[::-1][:5]
-    info.add_row("largest lines", ", ".join(f"{o.design.f[k]:g} Hz {100 * p[k] / p.sum():.0f} %"
-                                           for k in top))
+    info.add_row("rms of u", f"{each(o.info.current_rms(p))} A optimized, "
+                 f"{each(o.info.current_rms(p_flat))} A flat (excited part, closed loop)")
+    for i, pw in enumerate(np.atleast_2d(p)):
+        top = np.argsort(pw)[::-1][:5]
+        info.add_row("largest lines" + (f" u{i + 1}" if corner else ""),
+                     ", ".join(f"{o.design.f[k]:g} Hz {100 * pw[k] / pw.sum():.0f} %"
+                               for k in top))
     out.print(info)
     table = Table(title="predicted std")
     for c in ("parameter", "unit", "prior", "flat", "optimized", "ratio"):
         table.add_column(c, justify="left" if c in ("parameter", "unit") else "right")
     for j, n in enumerate(o.info.names):
         mark = " *" if n in o.targets else ""
-        table.add_row(n + mark, EDGE_MODEL.param_info[n].unit, f"{o.info.values[j]:.4g}",
+        table.add_row(n + mark, model.param_info[n].unit, f"{o.info.values[j]:.4g}",
                       f"{o.std_flat[j]:.3g}", f"{o.std[j]:.3g}",
                       f"{o.std[j] / o.std_flat[j]:.3f}")
     out.print(table)
@@ -175,7 +194,7 @@ def _print_summary(result, before_files=None) -> None:  # noqa: ANN001
     from cubli_sysid.excitation.orthogonal import OrthogonalSummary
 
     if isinstance(result.summary, OrthogonalSummary):
-        _print_orthogonal(result)
+        _print_orthogonal(result, before_files)
         return
     s = result.summary
     info = Table(show_header=False, box=None, pad_edge=False)
@@ -204,7 +223,7 @@ def _print_summary(result, before_files=None) -> None:  # noqa: ANN001
         out.print(f"wrote {p}", markup=False)
 
 
-def _print_orthogonal(result) -> None:  # noqa: ANN001
+def _print_orthogonal(result, before_files=None) -> None:  # noqa: ANN001
     """The summary of ``design --inputs N`` (one row per realization and experiment)."""
     from rich.table import Table
 
@@ -239,5 +258,7 @@ def _print_orthogonal(result) -> None:  # noqa: ANN001
     out.print(table)
     out.print(f"rms of every input {', '.join(f'{v:.4f}' for v in s.rms.max(axis=(0, 1)))} A",
               markup=False)
+    if before_files is not None:
+        before_files(result)
     for p in result.files:
         out.print(f"wrote {p}", markup=False)

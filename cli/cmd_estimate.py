@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import out
+from . import _common
 
 
 def estimate(
@@ -81,7 +81,7 @@ def estimate(
                         starts=_numbers(starts, "--starts", float), transient=transient)
     q = frf.quality
     if as_json:
-        out.print_json(json.dumps({"output": str(output), "summary": q.get("summary"),
+        _common.out.print_json(json.dumps({"output": str(output), "summary": q.get("summary"),
                                    "transient_removal": q.get("transient_removal"),
                                    "realizations": q.get("realizations"),
                                    "readers": q.get("readers", []),
@@ -107,6 +107,21 @@ def _order(text: str) -> list | str | None:
         _numbers(text, "--realization-order", int)
 
 
+def _say(text: str) -> None:
+    """One line of the summary on standard output, as it is (plain text: printing the
+    summary loads no console library)."""
+    typer.echo(text)
+
+
+def _table(headers: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    """Lines of a plain table: the first column left-aligned, the others right-aligned,
+    two spaces between columns."""
+    w = [max([len(h), *(len(r[i]) for r in rows)]) for i, h in enumerate(headers)]
+    return ["  ".join(c.ljust(w[0]) if i == 0 else c.rjust(w[i])
+                      for i, c in enumerate(cells)).rstrip()
+            for cells in (headers, *rows)]
+
+
 def _print_transient(rec: dict | None) -> None:
     """One line on the transient: removed by the LPM (its level per signal) or checked."""
     if not rec or not rec.get("signals"):
@@ -115,51 +130,45 @@ def _print_transient(rec: dict | None) -> None:
         f"{name} {v['level_db']:.1f} dB" + (" (significant)" if v["significant"] else "")
         for name, v in rec["signals"].items() if v.get("level_db") is not None)
     if rec.get("removed"):
-        out.print(f"transient removed (local polynomial method, {rec['periods']} periods "
-                  f"incl. {rec['transient_periods']} transient): {levels} of the response",
-                  markup=False, soft_wrap=True)
+        _say(f"transient removed (local polynomial method, {rec['periods']} periods "
+             f"incl. {rec['transient_periods']} transient): {levels} of the response")
     else:
-        out.print(f"transient periods dropped ({rec['transient_periods']}); non-periodic "
-                  f"level left in the kept periods: {levels}", markup=False, soft_wrap=True)
+        _say(f"transient periods dropped ({rec['transient_periods']}); non-periodic "
+             f"level left in the kept periods: {levels}")
 
 
 def _print_summary(frf, output: Path) -> None:  # noqa: ANN001
-    from rich.table import Table
-
     q = frf.quality
     s = q["summary"]
-    out.print(f"wrote {output}: {s['lines']} lines {s['f_min']:g}-{s['f_max']:g} Hz, "
-              f"R = {s['realizations']} realizations x P = {s['periods']} periods, "
-              f"input(s) {', '.join(frf.inputs)}", markup=False, soft_wrap=True)
-    t = Table(box=None, pad_edge=False)
-    for c in ("output", "median SNR [dB]", "median total/noise [dB]"):
-        t.add_column(c, justify="right" if c != "output" else "left")
-    for name, v in s["outputs"].items():
-        t.add_row(name, f"{v['snr_db']:.1f}", f"{v['total_over_noise_db']:.1f}")
-    out.print(t)
+    _say(f"wrote {output}: {s['lines']} lines {s['f_min']:g}-{s['f_max']:g} Hz, "
+         f"R = {s['realizations']} realizations x P = {s['periods']} periods, "
+         f"input(s) {', '.join(frf.inputs)}")
+    rows = [(name, f"{v['snr_db']:.1f}", f"{v['total_over_noise_db']:.1f}")
+            for name, v in s["outputs"].items()]
+    for line in _table(("output", "median SNR [dB]", "median total/noise [dB]"), rows):
+        _say(line)
     _print_transient(q.get("transient_removal"))
     if s.get("detection"):
-        out.print("detection lines, median power/noise [dB] (about 0 without distortion; "
-                  "odd: odd nonlinearities, even: even ones):", markup=False, soft_wrap=True)
+        _say("detection lines, median power/noise [dB] (about 0 without distortion; "
+             "odd: odd nonlinearities, even: even ones):")
         for name, v in s["detection"].items():
             odd = "-" if v["odd_db"] is None else f"{v['odd_db']:.1f}"
             even = "-" if v["even_db"] is None else f"{v['even_db']:.1f}"
-            out.print(f"  {name}: odd {odd} ({v['odd_lines']} lines), even {even} "
-                      f"({v['even_lines']} lines)", markup=False, soft_wrap=True)
+            _say(f"  {name}: odd {odd} ({v['odd_lines']} lines), even {even} "
+                 f"({v['even_lines']} lines)")
     for m in q.get("realizations", []):
         when = f"t = {m['t_start']:.3f} s" if m.get("t_start") is not None \
             else f"sample {m['start_sample']}"
-        out.print(f"realization {m['realization']}: {m['source']}, {when}, "
-                  f"match {m['match']:.6f}, gain {m['gain']:.4f}", markup=False, soft_wrap=True)
+        _say(f"realization {m['realization']}: {m['source']}, {when}, "
+             f"match {m['match']:.6f}, gain {m['gain']:.4f}")
     for key, label in (("dropped", "dropped (interpolated)"), ("duplicates", "duplicated")):
         for sig, v in q.get(key, {}).items():
-            out.print(f"{sig}: {v['count']} {label} sample(s)", markup=False, soft_wrap=True)
+            _say(f"{sig}: {v['count']} {label} sample(s)")
     for sig, why in q.get("stamps", {}).items():
-        out.print(f"{sig}: {why}", markup=False, soft_wrap=True)
+        _say(f"{sig}: {why}")
     for sig, j in q.get("jitter", {}).items():
-        out.print(f"{sig}: placed by receive time, delay {1e3 * j['min']:.2f}.."
-                  f"{1e3 * j['max']:.2f} ms (mean {1e3 * j['mean']:.2f} ms)", markup=False,
-                  soft_wrap=True)
+        _say(f"{sig}: placed by receive time, delay {1e3 * j['min']:.2f}.."
+             f"{1e3 * j['max']:.2f} ms (mean {1e3 * j['mean']:.2f} ms)")
 
 
 def inspect(
@@ -172,6 +181,6 @@ def inspect(
 
     info = inspect_log(log)
     if as_json:
-        out.print_json(json.dumps(info))
+        _common.out.print_json(json.dumps(info))
     else:
-        out.print(format_inspection(info), markup=False, soft_wrap=True)
+        _common.out.print(format_inspection(info), markup=False, soft_wrap=True)

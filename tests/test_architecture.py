@@ -71,6 +71,26 @@ def test_layers_contract_passes():
     assert "0 broken" in r.stdout
 
 
+def _layer_modules() -> set[str]:
+    """The module names of the layers contract of pyproject.toml."""
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    (layers,) = [c["layers"] for c in contracts["contracts"] if c["type"] == "layers"]
+    return {m.strip().strip("()") for layer in layers
+            for m in layer.replace("|", ":").split(":")}
+
+
+def test_every_top_level_module_is_in_a_layer():
+    """Every module and subpackage directly under cubli_sysid/ (and the CLI) has a place in
+    the layers contract, and the contract names no module that does not exist: a module
+    left out would be checked by no layer."""
+    pkg = ROOT / "cubli_sysid"
+    tops = {f"cubli_sysid.{p.stem}" for p in pkg.glob("*.py") if p.stem != "__init__"}
+    tops |= {f"cubli_sysid.{p.parent.name}" for p in pkg.glob("*/__init__.py")}
+    listed = _layer_modules()
+    assert tops - listed == set()
+    assert "cli" in listed and listed - tops == {"cli"}
+
+
 def test_no_function_or_module_too_long():
     long_functions, long_modules = [], []
     for p in SOURCES:

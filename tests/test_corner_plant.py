@@ -1,6 +1,7 @@
-"""The corner model behind the model interface: FRF against a time-domain simulation of the
-linearised continuous plant, sensitivities against numerical derivatives, identifiability
-(the common scale with K_m free), the parameter file, the registry."""
+"""The corner model behind the model interface: FRF against the nonlinear corner simulator
+(noise free, small amplitude, the real tilt estimator and filter), sensitivities against
+numerical derivatives, identifiability (the common scale with K_m free), the parameter
+file, the registry."""
 
 from __future__ import annotations
 
@@ -9,17 +10,19 @@ import tomllib
 import numpy as np
 import pytest
 
-from cubli_sysid.corner.control import lqr_corner
+from cubli_sysid.corner.design import CornerDesign
 from cubli_sysid.corner.fitparams import FIT_PARAMETERS3D, as_dict3d, with_values3d
 from cubli_sysid.corner.model import linearize3d
 from cubli_sysid.corner.params import NOMINAL3D, params3d_from_mapping
 from cubli_sysid.corner.plant import (
+    CORNER_INPUTS,
     CORNER_MODEL,
+    CORNER_OUTPUTS,
     CornerModel,
     _physics,
     linear_blocks,
 )
-from cubli_sysid.corner.rotations import kinematics_inverse
+from cubli_sysid.corner.simulation import CornerSettings, simulate_corner
 from cubli_sysid.errors import CubliError
 from cubli_sysid.models import get_model, model_for
 
@@ -34,83 +37,59 @@ def off_nominal():
     return with_values3d(NOMINAL3D, {k: d[k] * v for k, v in ch.items()})
 
 
-def _rhs(A, B, x, u):
-    return x @ A.T + u @ B.T
+#: Excited DFT bins of a one-second period at FS (1 to 20 Hz).
+BINS = np.array([1, 2, 3, 5, 8, 13, 20])
+
+#: Amplitude of every line on every wheel [A]: small enough that the simulator's
+#: nonlinearity stays below 5e-7 of the response, large enough for rounding (1e-7 A: 1e-5).
+SMALL_AMPLITUDE = 1e-5
+
+#: Largest error of a row of the simulated FRF relative to the row's largest |G|; a 10 %
+#: error of tau_c moves the tilt rows by 5e-5, a filter propagated with the rate of one
+#: sample instead of the two-sample (trapezoid) average by 6e-2.
+FRF_TOL = 3e-6
 
 
-def steady_state_frf(p, bins, N, tau_c, substeps=16, periods=14):
-    """G (8, 3, F) from a time-domain simulation: the linearised continuous plant (A_hat,
-    B_hat of ``linearize3d``) integrated by RK4 with the current held over each sample,
-    stabilised by the corner LQR (no integrator), excited by three orthogonal
-    multisine experiments; beta and gamma as the complementary filter estimates them
-    (its linearised error recursion on the exact integral of omega_h over each sample).
-    G = Y U^-1 from the last period of each experiment."""
-    lin = linearize3d(p)
-    A, B = lin.A_hat, lin.B_hat
-    Aa = np.zeros((11, 11))  # state plus the integral of omega_h
-    Aa[:8, :8], Aa[8:, 2:5] = A, np.eye(3)
-    Ba = np.vstack([B, np.zeros((3, 3))])
-    K = lqr_corner(p, fs=FS, integrator=False).K
-    Fk = kinematics_inverse(lin.phi0)[1:3]
-    T, h = 1.0 / FS, 1.0 / FS / substeps
-    kap = T / (tau_c + T) if tau_c > 0 else 1.0
-    rng = np.random.default_rng(4)
-    phase = rng.uniform(0, 2 * np.pi, (3, bins.size))
-    n = np.arange(N)
-    W = np.exp(2j * np.pi * np.outer(np.arange(3), np.arange(3)) / 3)
-    # r[e, i, n]: wheel i in experiment e gets phases phi_i + 2 pi i e / 3
-    r = np.zeros((3, 3, N))
-    for e in range(3):
-        for i in range(3):
-            ph = phase[i][:, None] + np.angle(W[i, e])
-            r[e, i] = 0.05 * np.cos(2 * np.pi * bins[:, None] * n / N + ph).sum(0)
-    x = np.zeros((3, 11))
-    err = np.zeros((3, 2))
-    w_prev = np.zeros((3, 3))
-    total = periods * N
-    U, Y = np.zeros((3, 3, N)), np.zeros((3, 8, N))
-    for k in range(total):
-        xs = x[:, :8]
-        u = r[:, :, k % N] - xs @ K.T
-        if k >= total - N:
-            Y[:, :, k % N] = xs
-            Y[:, :2, k % N] += err
-            U[:, :, k % N] = u
-        x0 = x.copy()
-        x[:, 8:] = 0.0
-        for _ in range(substeps):
-            k1 = _rhs(Aa, Ba, x, u)
-            k2 = _rhs(Aa, Ba, x + 0.5 * h * k1, u)
-            k3 = _rhs(Aa, Ba, x + 0.5 * h * k2, u)
-            k4 = _rhs(Aa, Ba, x + h * k3, u)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        integral = x[:, 8:]
-        w_now = x[:, 2:5]
-        err = (1 - kap) * (err - (integral - T * (w_now + x0[:, 2:5]) / 2) @ Fk.T)
-        w_prev = w_now
-    del w_prev
-    Uf = np.fft.fft(U, axis=-1)[:, :, bins]  # (E, nu, F)
-    Yf = np.fft.fft(Y, axis=-1)[:, :, bins]  # (E, ny, F)
-    Um = np.transpose(Uf, (2, 1, 0))  # (F, nu, E)
-    Ym = np.transpose(Yf, (2, 1, 0))
-    G = Ym @ np.linalg.inv(Um)
-    return np.transpose(G, (1, 2, 0))
+def simulated_frf(p, tau_c, bins=BINS, N=50, transient_periods=10):
+    """G (8, 3, F) from the nonlinear corner simulator, noise free at small amplitude.
+
+    :func:`simulate_corner` runs the quaternion plant (RK4 under the held current) in the
+    loop of the corner LQR with integrators, six accelerometers and gyros, the static
+    tilt estimator and the complementary filter on them. Three orthogonal experiments
+    (one period of ``N`` samples after ``transient_periods``), G = Y U^-1 from the DFT of
+    the logged currents and outputs of the last period at ``bins``.
+    """
+    phases = np.random.default_rng(4).uniform(0, 2 * np.pi, (1, 3, bins.size))
+    d = CornerDesign(FS, N, 1, transient_periods, bins,
+                     np.full((3, bins.size), SMALL_AMPLITUDE), phases)
+    st = CornerSettings(acc_noise=0.0, gyro_noise=0.0, wheel_noise=0.0, tau_c=tau_c)
+    res = simulate_corner(p, d, st, seed=0)
+    last = slice(transient_periods * N, (transient_periods + 1) * N)
+
+    def spectra(names):  # (F, signals, experiments)
+        x = np.array([[seg[n][last] for seg in res.realizations] for n in names])
+        return np.moveaxis(np.fft.fft(x, axis=-1)[..., bins], -1, 0)
+
+    G = spectra(CORNER_OUTPUTS) @ np.linalg.inv(spectra(CORNER_INPUTS))
+    return np.moveaxis(G, 0, -1)
+
+
+def row_error(G, G_ref):
+    """Per output row: the largest |G - G_ref| over inputs and lines over max |G_ref|."""
+    return np.abs(G - G_ref).max(axis=(1, 2)) / np.abs(G_ref).max(axis=(1, 2))
 
 
 @pytest.mark.parametrize("tau_c", [0.5, 0.0])
-def test_frf_is_the_sampled_linearised_plant_in_the_time_domain(tau_c):
+def test_frf_is_the_nonlinear_simulator_at_small_amplitude(tau_c):
     p = off_nominal()
-    N = 50
-    bins = np.array([1, 2, 3, 5, 8, 13, 20])
-    G_sim = steady_state_frf(p, bins, N, tau_c)
-    G = CornerModel(tau_c=tau_c).frf(p, bins * FS / N, FS)
-    assert G.shape == (8, 3, bins.size)
-    rel = np.abs(G - G_sim).max(axis=(1, 2)) / np.abs(G).max(axis=(1, 2))
-    assert rel.max() < 1e-6, rel
-    # the filter matters at this level: the exact-tilt model is visibly off
-    if tau_c > 0:
-        G0 = CornerModel(tau_c=0.0).frf(p, bins * FS / N, FS)
-        assert np.abs(G0[:2] - G_sim[:2]).max() / np.abs(G_sim[:2]).max() > 1e-4
+    G_sim = simulated_frf(p, tau_c)
+    G = CornerModel(tau_c=tau_c).frf(p, BINS * FS / 50, FS)
+    assert G.shape == (8, 3, BINS.size)
+    assert row_error(G, G_sim).max() < FRF_TOL, row_error(G, G_sim)
+    # the test resolves the filter: a 10 % wrong time constant (a filter where none is) fails
+    wrong = 0.2 if tau_c == 0 else 1.1 * tau_c
+    G_wrong = CornerModel(tau_c=wrong).frf(p, BINS * FS / 50, FS)
+    assert row_error(G_wrong, G_sim)[:2].min() > 5 * FRF_TOL
 
 
 def test_linear_blocks_equal_linearize3d_off_nominal():

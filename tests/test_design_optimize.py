@@ -207,9 +207,11 @@ def test_cli_optimize_writes_and_records(cli, tmp_path, pilot):
     (("--optimize", "--target", "Foo"), "'Foo' is not a free parameter"),
     (("--optimize", "--criterion", "A", "--target", "l_h"), "not both"),
     (("--optimize", "--criterion", "Q"), "--criterion must be D or A"),
-    (("--optimize", "--inputs", "3"), "edge experiments only"),
+    (("--optimize", "--inputs", "3"), "--inputs 3 needs --noise-frf"),
+    (("--optimize", "--inputs", "2"), "got --inputs 2"),
     (("--optimize", "--prior", "missing.toml"), "not found"),
     (("--optimize", "--free", "C_w,Bogus"), "unknown parameter 'Bogus'"),
+    (("--optimize", "--free", "K_m,C_w,Theta,Theta_w,l_h"), "not identifiable"),
 ])
 def test_cli_errors_are_one_line(cli, tmp_path, args, message):
     r = cli("design", "-o", tmp_path / "x.h5", *args)

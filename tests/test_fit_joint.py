@@ -123,8 +123,12 @@ def test_edges_recover_the_truth_within_3_std(joint):
 def test_edges_alone_are_three_independent_edge_fits(edges, joint):
     """With three edges and 12 parameters the joint problem is the three edge fits
     reparameterised (each edge's mgl <-> c through |c_perp,k|): the same optimum, the
-    same std of Theta_kk, Theta_w_k, C_w_k, and c from the closed form."""
-    s2, var_n = [], []
+    same std of Theta_kk, Theta_w_k, C_w_k, and c from the closed form. The predicted std
+    of the edges (``predicted["edges"]``: sandwich and Cramer-Rao bound from the summed
+    information of the three edge terms) are the single-edge fits' std and bound, mapped
+    the same way."""
+    pred = joint.predicted["edges"]
+    s2, var_n, crb_n = [], [], []
     for k, frf in enumerate(edges):
         single = fit_frf(frf, start=edge_params(NOMINAL3D, k), n_starts=1)
         i = k + 1
@@ -133,10 +137,13 @@ def test_edges_alone_are_three_independent_edge_fits(edges, joint):
             v3, ve = value3d(joint.params, n3), getattr(single.params, ne)
             assert abs(v3 - ve) < 0.01 * single.std[ne], (n3, v3, ve)
             assert joint.std[n3] == pytest.approx(single.std[ne], rel=2e-3), n3
+            assert pred["sandwich"][n3] == pytest.approx(single.std[ne], rel=1e-6), n3
+            assert pred["crb"][n3] == pytest.approx(single.crb_std[ne], rel=1e-6), n3
         p = single.params
         n_perp = p.m_h * p.l_h + p.m_w * p.l_w  # |c_perp,k| of this edge's fit
         s2.append(n_perp**2)
         var_n.append((p.m_h * single.std["l_h"]) ** 2)
+        crb_n.append((p.m_h * single.crb_std["l_h"]) ** 2)
     s2 = np.array(s2)
     c_closed = np.sqrt(s2.sum() / 2 - s2)
     np.testing.assert_allclose(values3d(joint.params, ("c_1", "c_2", "c_3")), c_closed,
@@ -146,14 +153,18 @@ def test_edges_alone_are_three_independent_edge_fits(edges, joint):
     for k in range(3):
         d = n * (1 - 2 * (np.arange(3) == k)) / (2 * c_closed[k])
         assert joint.std[f"c_{k + 1}"] == pytest.approx(math.sqrt(d**2 @ var_n), rel=2e-3)
+        assert pred["sandwich"][f"c_{k + 1}"] == pytest.approx(math.sqrt(d**2 @ var_n),
+                                                              rel=1e-6)
+        assert pred["crb"][f"c_{k + 1}"] == pytest.approx(math.sqrt(d**2 @ crb_n), rel=1e-6)
 
 
-def test_predicted_std_of_the_edges_is_the_fits_own(joint):
+def test_predicted_std_of_the_edges_covers_the_fit(joint):
+    """(The predicted std themselves are checked against the single-edge fits in
+    test_edges_alone_are_three_independent_edge_fits.)"""
     pred = joint.predicted["edges"]
     assert joint.predicted["corner"] is None
+    assert set(pred["sandwich"]) == set(pred["crb"]) == set(joint.free)
     for n in joint.free:
-        assert pred["sandwich"][n] == pytest.approx(joint.std[n], rel=1e-9)
-        assert pred["crb"][n] == pytest.approx(joint.crb_std[n], rel=1e-9)
         # the estimate reaches its bound closely on this simulator (no friction)
         assert 0.8 < joint.std[n] / joint.crb_std[n] < 1.25, n
     text = joint.summary().as_text()

@@ -308,7 +308,7 @@ def test_cli_options_are_checked_before_any_run(files, cli, tmp_path):
     base = ["montecarlo", files / "design.h5", "-o", tmp_path / "s.h5", "--workers", "0"]
     for extra, words in [(["--fit-option", "weight=heavy"], "choose auto, total, noise"),
                          (["--fit-option", "speed=1"], "unknown option 'speed'"),
-                         (["--fit-option", "free=C_w,m_h"], "--free: unknown"),
+                         (["--fit-option", "free=C_w,m_h"], "--fit-option free: unknown"),
                          (["--sim-option", "coulomb=-1"], "--sim-option coulomb"),
                          (["--estimate-option", "transient=magic"], "transient"),
                          (["--runs", "0"], "--runs"),

@@ -130,6 +130,10 @@ _NOT_AT_STARTUP = ("numpy", "scipy", "h5py", "mcap", "mcap_ros2", "matplotlib", 
 #: Modules the ingest and estimation path never uses.
 _NOT_ON_INGEST = ("matplotlib", "scipy.signal", "dask", "distributed", "pydantic")
 
+#: Nor does ``estimate`` (its summary is plain text; the vectorised decoders read the
+#: simulator's MCAP whole, so neither the stock ROS 2 decoder nor the mcap package loads).
+_NOT_IN_ESTIMATE = ("rich", "mcap", "mcap_ros2.decoder")
+
 
 def imported(*args: str, cwd=None) -> set[str]:  # noqa: ANN001
     import json
@@ -200,6 +204,9 @@ def test_estimate_imports_only_what_it_uses(tmp_path):
                  ["inspect", "e.mcap"]):
         mods = imported(*args, cwd=tmp_path)
         assert _loaded(mods, _NOT_ON_INGEST) == [], (args, _loaded(mods, _NOT_ON_INGEST))
+        if args[0] == "estimate":
+            assert _loaded(mods, _NOT_IN_ESTIMATE) == [], (args,
+                                                           _loaded(mods, _NOT_IN_ESTIMATE))
     assert (tmp_path / "f1.h5").exists() and (tmp_path / "f2.h5").exists()
 
 
@@ -244,6 +251,55 @@ def test_band_dft_equals_the_record_fft():
         np.testing.assert_allclose(dft_bins(x[0], bins), ref[0], rtol=0,
                                    atol=1e-13 * np.abs(ref).max())
     assert split_length(420_000, 2120) == 4375 and split_length(3 * 4099, 10) is None
+
+
+def test_period_and_record_bins_equal_numpy_fft():
+    """One pass gives every period's DFT at the lines and the record's at the LPM bins
+    (the whole record, or the periods after the transient ones) equal to numpy.fft.rfft
+    of the periods and of the whole record, with and without leading axes, with a DC
+    offset, and through the fallback where no decimation fits."""
+    from cubli_sysid.frf import banddft
+    from cubli_sysid.frf.lpm import lpm_setup
+
+    rng = np.random.default_rng(8)
+    cases = ((20_000, 21, np.arange(1, 101), 0), (20_000, 21, np.arange(1, 101), 1),
+             (4000, 11, np.arange(3, 200, 2), 1), (5000, 8, np.arange(1, 251), 0),
+             (2000, 7, np.arange(3, 60, 2), 2), (500, 8, np.arange(1, 40), 0))
+    used = []
+    for N, P, lines, rf in cases:
+        s = lpm_setup(lines, N, P - rf)
+        kb = np.concatenate([lines, lines[:-1] + 1, [0]])  # excited, detection, DC
+        used.append(banddft.period_split(N, P, P - rf, int(kb.max()),
+                                         int(s.record_bins.max())))
+        x = rng.standard_normal((2, P * N)) + 5.0
+        ref_p = np.fft.rfft(x.reshape(2, P, N), axis=-1)[..., kb]
+        ref_r = np.fft.rfft(x[:, rf * N:], axis=-1)[..., s.record_bins]
+        Xp, Xr = banddft.period_record_bins(x, N, kb, s.record_bins, record_from=rf)
+        assert Xp.shape == ref_p.shape and Xr.shape == ref_r.shape
+        assert np.abs(Xp - ref_p).max() <= 1e-12 * np.abs(ref_p).max(), (N, P, rf)
+        assert np.abs(Xr - ref_r).max() <= 1e-12 * np.abs(ref_r).max(), (N, P, rf)
+        Xp1, Xr1 = banddft.period_record_bins(x[1], N, kb, s.record_bins, record_from=rf)
+        assert np.abs(Xp1 - ref_p[1]).max() <= 1e-12 * np.abs(ref_p).max()
+        assert np.abs(Xr1 - ref_r[1]).max() <= 1e-12 * np.abs(ref_r).max()
+    assert used[0] == 50 and used[2] == 5 and used[-1] is None  # decimated, fallback
+    with pytest.raises(ValueError, match="whole periods"):
+        banddft.period_record_bins(np.ones(1001), 100, [1], [5])
+
+
+def test_nonfinite_sample_refused_from_the_spectra():
+    """A non-finite sample anywhere in the transient or kept periods is refused (found
+    from the spectra, the samples having no finiteness pass of their own), by sample."""
+    d, exp = make_experiment(R=2, P=4, Pt=1, N=2048)
+    N = d.samples_per_period
+    for where in (7, N + 3, 5 * N - 1):  # transient period, kept periods, last sample
+        for bad in (np.nan, np.inf):
+            reals = [dict(rz) for rz in exp.realizations]
+            reals[1]["omega_w"] = reals[1]["omega_w"].copy()
+            reals[1]["omega_w"][where] = bad
+            for transient in ("lpm", "skip"):
+                with pytest.raises(CubliError, match=f"'omega_w' has a non-finite value at "
+                                                     f"sample {where}$"):
+                    estimate_frf(d, reals, transient=transient)
 
 
 def test_unique_sorted_is_numpy_unique():
@@ -306,3 +362,28 @@ def test_design_size_limit_admits_the_benchmark_log():
 
     with pytest.raises(CubliError, match=r"R N \(P_t \+ P\)"):
         _check_design_size(G(), 20_000, 100, 1, 40)
+
+
+def test_whole_process_peak_memory_is_the_childs_own():
+    """benchmarks/_measure.run_processes reports each command's own peak memory, not the
+    (larger) peak of the process that starts it, which Linux carries over into a forked
+    child's ru_maxrss; and it still tells a large child from a small one."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    try:
+        from _measure import run_processes
+    finally:
+        sys.path.pop(0)
+    big = np.ones(200 * 2**17)  # this process: 200 MiB more resident
+    big += 1.0
+    res = run_processes({
+        "small": [sys.executable, "-S", "-c", "pass"],
+        "large": [sys.executable, "-S", "-c", "b = bytearray(120 * 2**20)"],
+    }, repeat=1)
+    assert res["small"]["peak_rss_mib"] < 40  # python -S alone: about 10 MiB
+    assert 120 < res["large"]["peak_rss_mib"] < 170
+    assert big[0] == 2.0
+    with pytest.raises(RuntimeError, match="boom"):
+        run_processes({"bad": [sys.executable, "-c", "raise SystemExit('boom')"]}, repeat=1)

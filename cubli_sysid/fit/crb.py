@@ -114,3 +114,26 @@ def scaled_covariance(variances_from: np.ndarray, correlations_from: np.ndarray)
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = correlations_from / np.outer(dl, dl)
     return np.outer(d, d) * np.where(np.isfinite(corr), corr, 0.0)
+
+
+def ill_posed_information(info: np.ndarray, rtol: float = 1e-10) -> bool:
+    """Whether an information matrix is singular to working precision.
+
+    Parameters
+    ----------
+    info : ndarray (n, n)
+        Symmetric Fisher information, any parameter units.
+    rtol : float
+        Smallest eigenvalue of the unit-diagonal scaling allowed, relative to the largest.
+
+    Returns
+    -------
+    bool
+        True if a diagonal entry is not positive or the scaled smallest eigenvalue is below
+        ``rtol`` times the largest (the sign of a determinant is rounding there).
+    """
+    d = np.sqrt(np.clip(np.diag(info), 0.0, None))
+    if not np.all(d > 0):
+        return True
+    ev = np.linalg.eigvalsh(info / np.outer(d, d))
+    return not ev[0] > rtol * ev[-1]

@@ -31,7 +31,8 @@ D-optimal input design on the power distribution, with a monotone step control, 
 Frank-Wolfe steps (which bring back emptied lines) and Newton steps on the lines that
 carry power; the Frank-Wolfe gap, a bound on the distance to the optimum, is the stopping
 rule (the equivalence theorem: at the D-optimum ``tr(C M_k) rms^2 <= n`` on every line,
-with equality where power is above the floor).
+with equality where power is above the floor). :func:`optimize_power_blocks` is the same
+with a budget per block of lines (the corner's wheels, :mod:`.design_optimal3d`).
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ from cubli_sysid.edge.params import NOMINAL, EdgeParams
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.design import design_multisine
 from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.excitation.orthogonal import OrthogonalDesign
+from cubli_sysid.fit.crb import ill_posed_information
 from cubli_sysid.frf.data import FRFData
 from cubli_sysid.models import PlantModel
 
@@ -260,18 +263,40 @@ def design_information(model: PlantModel, params, names: Sequence[str], f: np.nd
     _, dG = model.frf_sensitivity(params, f, fs, names)  # (n, ny, 1, F)
     rows = [model.outputs.index(o) for o in noise.outputs]
     values = model.to_vector(params, names)
-    scales = np.array([model.linear_scale(n, fs) if model.coordinate(n) == "linear"
-                       else abs(v) for n, v in zip(names, values, strict=True)])
-    if np.any(scales == 0):
-        zero = names[int(np.flatnonzero(scales == 0)[0])]
-        raise CubliError(f"the prior value of {zero} is 0: its relative variance is undefined "
-                         "(give a prior with a positive value or leave it out of --free)")
+    scales = relative_scales(model, names, values, fs)
     J = np.moveaxis(dG[:, rows, 0, :], (0, 1, 2), (2, 1, 0)) * scales  # (F, m, n) relative
     W = np.linalg.inv(noise.at(f))
     S = input_sensitivity(params, f, fs, K)
     scale = 4.0 * realizations * periods * samples_per_period * np.abs(S) ** 2
     M = scale[:, None, None] * np.real(np.einsum("fia,fij,fjb->fab", np.conj(J), W, J))
     return DesignInformation(names, values, scales, f, 0.5 * (M + np.swapaxes(M, 1, 2)), S)
+
+
+def relative_scales(model: PlantModel, names: Sequence[str], values: np.ndarray,
+                    fs: float) -> np.ndarray:
+    """The unit of each relative coordinate [SI]: ``|value|``, or the model's step for a
+    linear coordinate; CubliError for a zero prior value."""
+    scales = np.array([model.linear_scale(n, fs) if model.coordinate(n) == "linear"
+                       else abs(v) for n, v in zip(names, values, strict=True)])
+    if np.any(scales == 0):
+        zero = names[int(np.flatnonzero(scales == 0)[0])]
+        raise CubliError(f"the prior value of {zero} is 0: its relative variance is undefined "
+                         "(give a prior with a positive value or leave it out of --free)")
+    return scales
+
+
+def check_optimize(options: dict, floor: float, names: Sequence[str], criterion: str,
+                   targets: Sequence[str]) -> tuple[float, tuple[str, ...], np.ndarray | None]:
+    """The checked floor, free names and criterion weights of an optimization; CubliError
+    for ``--amplitudes`` or a floor outside [0, 1)."""
+    if options.get("amplitude_spectrum") is not None:
+        raise CubliError("--amplitudes cannot be combined with --optimize (the optimization "
+                         "chooses the amplitudes)")
+    floor = float(floor)
+    if not 0.0 <= floor < 1.0:
+        raise CubliError(f"the line power floor must be in [0, 1), got {floor:g}")
+    names = tuple(names)
+    return floor, names, criterion_weights(names, criterion, targets)
 
 
 def criterion_weights(names: Sequence[str], criterion: str,
@@ -372,27 +397,67 @@ def optimize_power(M: np.ndarray, total: float, W: np.ndarray | None = None,
         The flat distribution has singular information (the parameters are not
         identifiable from these lines), or the floor leaves no power to distribute.
     """
-    F = M.shape[0]
-    lo = np.broadcast_to(np.asarray(floor, dtype=float), (F,)).copy()
-    free = float(total) - float(lo.sum())
-    if not free > 0:
-        raise CubliError("the smallest line powers leave no power to distribute")
-    q = np.full(F, free / F)  # start: flat above the floor
-    value = criterion_value(M, lo + q, W)
-    if not math.isfinite(value):
+    r = optimize_power_blocks(M[None], np.array([float(total)]), W,
+                              np.asarray(floor, dtype=float), tol, max_iter)
+    return PowerDesign(r.power[0], r.value, r.gap, r.iterations, r.converged)
+
+
+def optimize_power_blocks(M: np.ndarray, totals: np.ndarray, W: np.ndarray | None = None,
+                          floor: np.ndarray | float = 0.0, tol: float = 1e-8,
+                          max_iter: int = 20000) -> PowerDesign:
+    """:func:`optimize_power` with a budget per block of lines (the corner's wheels): the
+    powers lie on a product of simplices; the multiplicative step renormalises within
+    every block, the Frank-Wolfe step moves in the block of the largest gap, the Newton
+    step has one multiplier per block, the stopping rule is the summed gap.
+
+    Parameters
+    ----------
+    M : ndarray, shape (B, F, n, n)
+        Information per unit power of line k of block b (a wheel).
+    totals : ndarray, shape (B,)
+        ``sum_k p_bk`` of each block [A^2].
+    W : ndarray, shape (n, n), optional
+        Weights of the A-type criterion; None: D-optimal.
+    floor : float or ndarray, shape (B, F)
+        Smallest power of each line [A^2].
+    tol, max_iter
+        As :func:`optimize_power` (the gap is summed over the blocks).
+
+    Returns
+    -------
+    PowerDesign
+        ``power`` of shape (B, F).
+
+    Raises
+    ------
+    CubliError
+        A floor that leaves a block no power; a singular information at the flat start.
+    """
+    B, F = M.shape[:2]
+    Mf = M.reshape(B * F, *M.shape[2:])
+    lo = np.broadcast_to(np.asarray(floor, dtype=float), (B, F)).reshape(-1).copy()
+    free = np.asarray(totals, dtype=float) - lo.reshape(B, F).sum(1)
+    if not np.all(free > 0):
+        raise CubliError("the smallest line powers leave no power to distribute"
+                         + (" on a wheel" if B > 1 else ""))
+    block = np.repeat(np.arange(B), F)
+    q = np.repeat(free / F, F)
+    value = criterion_value(Mf, lo + q, W)
+    if not math.isfinite(value) or ill_posed_information(np.einsum("f,fab->ab", lo + q, Mf)):
         raise CubliError("the Fisher information of the flat design is singular: the free "
                          "parameters are not identifiable from these lines and outputs")
     eta, gap, it = 1.0, math.inf, 0
     for it in range(1, max_iter + 1):  # noqa: B007 (the count is returned)
-        g = _gain(M, lo + q, W)
-        gap = free * float(g.max()) - float(q @ g)
+        g = _gain(Mf, lo + q, W)
+        gaps = free * g.reshape(B, F).max(1) - (q * g).reshape(B, F).sum(1)
+        gap = float(gaps.sum())
         if gap <= _tolerance(value, W, tol):
             break
-        q, value, eta = _eg_step(M, lo, q, free, W, value, g, eta)
-        q, value = _fw_step(M, lo, q, free, W, value)
-        q, value = _newton_step(M, lo, q, W, value)
+        q, value, eta = _eg_step(Mf, lo, q, free, block, W, value, g, eta)
+        q, value = _fw_step(Mf, lo, q, free, block, W, value, g, gaps)
+        q, value = _newton_step(Mf, lo, q, block, W, value)
     converged = gap <= _tolerance(value, W, tol)
-    return PowerDesign(lo + q, value, float(gap), it, bool(converged))
+    return PowerDesign((lo + q).reshape(B, F), value, float(gap), it, bool(converged))
 
 
 def _tolerance(value: float, W: np.ndarray | None, tol: float) -> float:
@@ -401,17 +466,16 @@ def _tolerance(value: float, W: np.ndarray | None, tol: float) -> float:
     return tol if W is None else tol * abs(value)
 
 
-def _eg_step(M: np.ndarray, lo: np.ndarray, q: np.ndarray, free: float, W: np.ndarray | None,
-             value: float, g: np.ndarray, eta: float) -> tuple[np.ndarray, float, float]:
-    """One exponentiated-gradient (multiplicative) step on the powers above the floor,
-    ``q_k <- q_k exp(eta (g_k / g_mean - 1))`` renormalised, halving ``eta`` until the
-    criterion does not increase."""
-    z = g / max(float(q @ g) / free, 1e-300)  # 1 on average over the power
+def _eg_step(M, lo, q, free, block, W, value, g, eta):  # noqa: ANN001, ANN202
+    """Multiplicative step within every block (gains relative to the block's mean),
+    halving ``eta`` until the criterion does not increase."""
+    mean = np.bincount(block, q * g) / free
+    z = g / np.maximum(mean[block], 1e-300)
     logq = np.log(np.maximum(q, 1e-300))
     while eta > 1e-14:
         step = logq + eta * (z - 1.0)
         q_new = np.exp(step - step.max())
-        q_new *= free / q_new.sum()
+        q_new *= (free / np.bincount(block, q_new))[block]
         v_new = criterion_value(M, lo + q_new, W)
         if v_new <= value:
             return q_new, v_new, min(eta * 1.5, 1e6)
@@ -419,16 +483,17 @@ def _eg_step(M: np.ndarray, lo: np.ndarray, q: np.ndarray, free: float, W: np.nd
     return q, value, eta
 
 
-def _fw_step(M: np.ndarray, lo: np.ndarray, q: np.ndarray, free: float, W: np.ndarray | None,
-             value: float) -> tuple[np.ndarray, float]:
-    """A Frank-Wolfe step: towards all the free power on the line of largest gain, with a
-    line search, when that line is (nearly) empty: it brings back lines the other steps have
-    emptied."""
-    k = int(np.argmax(_gain(M, lo + q, W)))
-    if q[k] > 1e-6 * free:  # already carries power: the Newton step moves it
+def _fw_step(M, lo, q, free, block, W, value, g, gaps):  # noqa: ANN001, ANN202
+    """Frank-Wolfe step in the block of the largest gap, towards all its free power on
+    its line of largest gain, when that line is (nearly) empty."""
+    b = int(np.argmax(gaps))
+    idx = np.flatnonzero(block == b)
+    k = int(idx[np.argmax(g[idx])])
+    if q[k] > 1e-6 * free[b]:
         return q, value
-    e = np.zeros_like(q)
-    e[k] = free
+    e = q.copy()
+    e[idx] = 0.0
+    e[k] = free[b]
 
     def crit(t: float) -> float:
         return criterion_value(M, lo + (1 - t) * q + t * e, W)
@@ -444,25 +509,28 @@ def _hessian(M: np.ndarray, power: np.ndarray, W: np.ndarray | None) -> np.ndarr
     C = np.linalg.inv(np.einsum("f,fab->ab", power, M))
     X = np.einsum("ab,fbc->fac", C, M)  # C M_k
     if W is None:  # d2(-log det I) = tr(C M_k C M_l)
-        return np.einsum("kab,lba->kl", X, X)
+        return np.einsum("kab,lba->kl", X, X, optimize=True)
     Y = X @ C  # C M_k C
-    T = np.einsum("ab,lbc,kca->kl", W, X, Y)
+    T = np.einsum("ab,lbc,kca->kl", W, X, Y, optimize=True)
     return T + T.T
 
 
-def _newton_step(M: np.ndarray, lo: np.ndarray, q: np.ndarray, W: np.ndarray | None,
-                 value: float) -> tuple[np.ndarray, float]:
-    """A Newton step on the lines above the floor (the total held), kept feasible and
-    accepted only if the criterion decreases."""
-    S = np.flatnonzero(q > 1e-9 * q.sum())
+def _newton_step(M, lo, q, block, W, value):  # noqa: ANN001, ANN202
+    """Newton step on the lines above the floor, every block's total held (one
+    multiplier per block), kept feasible, accepted only if the criterion decreases."""
+    tot = np.bincount(block, q)
+    S = np.flatnonzero(q > 1e-9 * tot[block])
     if S.size < 2:
         return q, value
     p = lo + q
     d = -_gain(M, p, W)[S]
     H = _hessian(M, p, W)[np.ix_(S, S)]
-    K = np.zeros((S.size + 1, S.size + 1))
-    K[:-1, :-1], K[:-1, -1], K[-1, :-1] = H, 1.0, 1.0
-    dq = np.linalg.lstsq(K, np.concatenate([-d, [0.0]]), rcond=None)[0][:-1]
+    blocks = np.unique(block[S])
+    A = (block[S][None, :] == blocks[:, None]).astype(float)  # (nb, |S|)
+    nb = blocks.size
+    K = np.zeros((S.size + nb, S.size + nb))
+    K[:S.size, :S.size], K[:S.size, S.size:], K[S.size:, :S.size] = H, A.T, A
+    dq = np.linalg.lstsq(K, np.concatenate([-d, np.zeros(nb)]), rcond=None)[0][:S.size]
     neg = dq < 0
     t = min(1.0, float(np.min(q[S][neg] / -dq[neg])) * (1 - 1e-6)) if neg.any() else 1.0
     for _ in range(30):
@@ -562,7 +630,7 @@ def recorded_prediction(extra: dict) -> tuple[dict[str, float], tuple[str, ...]]
     return dict(zip(free, std.tolist(), strict=True)), tuple(outputs or ())
 
 
-def study_prediction(design: Design, settings: dict, free: Sequence[str]
+def study_prediction(design, settings: dict, free: Sequence[str]
                      ) -> StudyPrediction | None:
     """The predicted std of a study's free parameters, to set beside its Monte Carlo std.
 
@@ -572,7 +640,7 @@ def study_prediction(design: Design, settings: dict, free: Sequence[str]
 
     Parameters
     ----------
-    design : Design
+    design : Design or OrthogonalDesign
         The study's design (its ``extra`` holds the record).
     settings : dict
         The study's settings (``model``, ``fitted``).
@@ -583,10 +651,13 @@ def study_prediction(design: Design, settings: dict, free: Sequence[str]
     -------
     StudyPrediction or None
         None when the design records no prediction or one for another fit (other free
-        parameters or outputs), and for a corner study.
+        parameters or outputs). Edge designs for edge studies, orthogonal (corner)
+        designs of ``design --optimize --inputs 3`` for corner studies.
     """
     free = tuple(free)
-    if not isinstance(design, Design) or settings.get("model", "edge") != "edge":
+    kind = ("edge" if isinstance(design, Design) else
+            "corner" if isinstance(design, OrthogonalDesign) else None)
+    if kind is None or settings.get("model", "edge") != kind:
         return None
     rec = recorded_prediction(design.extra)
     if rec is None:
@@ -697,14 +768,7 @@ def optimal_design(model: PlantModel, params, names: Sequence[str], noise: LineN
     CubliError
         A bad option, criterion or target; a singular information.
     """
-    if options.get("amplitude_spectrum") is not None:
-        raise CubliError("--amplitudes cannot be combined with --optimize (the optimization "
-                         "chooses the amplitudes)")
-    floor = float(floor)
-    if not 0.0 <= floor < 1.0:
-        raise CubliError(f"the line power floor must be in [0, 1), got {floor:g}")
-    names = tuple(names)
-    W = criterion_weights(names, criterion, targets)
+    floor, names, W = check_optimize(options, floor, names, criterion, targets)
     flat = design_multisine(**options)
     if noise is None:
         noise = default_noise(params, flat.f, flat.fs, model.outputs)

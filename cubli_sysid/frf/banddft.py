@@ -12,6 +12,12 @@ so the ``Q`` subsequences ``x[q], x[Q + q], ...`` are transformed by real FFTs o
 ``D`` (short, in cache; ``k <= D / 2`` is all they give) and combined with one twiddle per
 wanted bin and subsequence. The result equals ``numpy.fft.rfft(x)[bins]`` to rounding
 (``tests/test_frf.py``-style checks in ``tests/test_perf_paths.py``).
+
+The estimator also needs each period's DFT at the lines (the period scatter, the ingest's
+transient check, the detection lines). With ``Q`` dividing ``N``, a period is a block of
+``N / Q`` samples of each subsequence, so :func:`period_record_bins` transforms the same
+subsequences twice, block by block (the periods' bins) and whole (the record's bins):
+one pass over the samples instead of the periods' FFTs and then the record's.
 """
 
 from __future__ import annotations
@@ -23,10 +29,14 @@ import numpy as np
 #: Below this record length the record's own FFT is used.
 MIN_LENGTH = 4096
 
+#: Samples of the subsequences :func:`period_record_bins` transforms at a time (a block
+#: of subsequences stays in the processor's cache and bounds the temporaries to a few MB).
+BLOCK_SAMPLES = 1 << 18
 
-def _smooth(n: int) -> bool:
-    """True if ``n`` has no prime factor above 7 (a fast FFT length)."""
-    for p in (2, 3, 5, 7):
+
+def _smooth(n: int, primes: tuple[int, ...] = (2, 3, 5, 7)) -> bool:
+    """True if ``n`` has no prime factor but ``primes`` (a fast FFT length)."""
+    for p in primes:
         while n % p == 0:
             n //= p
     return n == 1
@@ -45,7 +55,7 @@ def split_length(L: int, top: int) -> int | None:
     return None
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=32)
 def _twiddles(L: int, Q: int, lo: int, hi: int) -> np.ndarray:
     """``exp(-2 pi j (q k mod L) / L)`` for ``q < Q`` and ``lo <= k <= hi``, shape
     (Q, hi - lo + 1)."""
@@ -80,3 +90,95 @@ def dft_bins(x: np.ndarray, bins: np.ndarray) -> np.ndarray:
     Y = np.fft.rfft(sub, axis=-1)[..., lo:hi + 1]  # (..., Q, K): the band's bins
     X = np.einsum("...qk,qk->...k", Y, _twiddles(L, Q, lo, hi))
     return X[..., b - lo]
+
+
+# ------------------------------------------------------- period spectra and record bins
+
+
+@functools.lru_cache(maxsize=64)
+def period_split(N: int, periods: int, record_periods: int, top_period: int,
+                 top_record: int) -> int | None:
+    """The decimation ``Q`` of :func:`period_record_bins`: a divisor of ``N`` such that a
+    period's subsequences (length ``B = N / Q``) hold the period bins
+    (``B // 2 >= top_period``) and the record's (length ``record_periods B``) hold the
+    record bins, both fast FFT lengths; the smallest such ``B`` of at least
+    ``4 top_period`` (fewer subsequences to combine), else the smallest; None if there is
+    none up to ``N / 4``."""
+    if N * periods < MIN_LENGTH:
+        return None
+    ok = [B for B in range(max(2 * int(top_period), 2), N // 4 + 1)
+          if N % B == 0 and (record_periods * B) // 2 >= top_record and _smooth(B)
+          and _smooth(record_periods * B, (2, 3, 5, 7, 11))]
+    if not ok:
+        return None
+    wide = [B for B in ok if B >= 4 * top_period]
+    return N // (wide[0] if wide else ok[0])
+
+
+def period_record_bins(x: np.ndarray, N: int, period_bins: np.ndarray,
+                       record_bins: np.ndarray, record_from: int = 0,
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The DFT of every period of ``x`` at ``period_bins`` and of the record of periods
+    ``record_from, ...`` at ``record_bins``, from one pass over the samples.
+
+    With ``N = B Q`` and ``t = d Q + q``, the ``Q`` subsequences ``x[q::Q]`` are made once
+    (one transposition of the samples). A period's DFT at bin ``k <= B / 2`` is
+    ``sum_q exp(-2 pi j k q / N) Y_pq[k]``, ``Y_pq`` the real FFT of period ``p``'s part of
+    subsequence ``q`` (length ``B``); the record's (``L = P_r N`` samples) at bin
+    ``m <= P_r B / 2`` is ``sum_q exp(-2 pi j m q / L) Y_q[m]``, ``Y_q`` the real FFT of
+    subsequence ``q`` over the record (length ``P_r B``, the module docstring's
+    decomposition). Both need short FFTs only: the period bins lie in a low band, and the
+    record bins (the local polynomial method's excited bins and their neighbours) in the
+    band of the same lines times ``P_r``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., P N), real
+        Whole periods.
+    N : int
+        Samples per period.
+    period_bins : ndarray of int, shape (K,)
+        Bins ``0 <= k <= N // 2`` of one period.
+    record_bins : ndarray of int, any shape
+        Bins ``0 <= m <= L // 2`` of the record of periods ``record_from`` to ``P - 1``.
+    record_from : int
+        First period of the record.
+
+    Returns
+    -------
+    Xp : ndarray, shape (..., P, K), complex
+        ``numpy.fft.rfft(x.reshape(..., P, N), axis=-1)[..., period_bins]``.
+    Xr : ndarray, shape ``x.shape[:-1] + record_bins.shape``, complex
+        ``numpy.fft.rfft(x[..., record_from * N:], axis=-1)[..., record_bins]``.
+    Both equal those FFTs to rounding (``tests/test_perf_paths.py``).
+    """
+    x = np.asarray(x, dtype=float)
+    kb = np.asarray(period_bins, dtype=np.int64).reshape(-1)
+    mb = np.asarray(record_bins, dtype=np.int64)
+    lead, L = x.shape[:-1], x.shape[-1]
+    P = L // N
+    if P * N != L or not 0 <= record_from < P:
+        raise ValueError(f"{L} samples are not whole periods of {N} from period "
+                         f"{record_from}")
+    Pr = P - record_from
+    Q = period_split(N, P, Pr, int(kb.max(initial=0)), int(mb.max(initial=0)))
+    if Q is None or not kb.size or not mb.size:
+        Xp = np.fft.rfft(x.reshape(lead + (P, N)), axis=-1)[..., kb]
+        return Xp, dft_bins(x[..., record_from * N:], mb)
+    B = N // Q
+    klo, khi, lo, hi = int(kb.min()), int(kb.max()), int(mb.min()), int(mb.max())
+    twp = _twiddles(N, Q, klo, khi)  # (Q, K): a period's twiddles
+    twr = _twiddles(Pr * N, Q, lo, hi)  # (Q, M)
+    Xp = np.zeros(lead + (P, khi - klo + 1), dtype=complex)
+    Xr = np.zeros(lead + (hi - lo + 1,), dtype=complex)
+    sub = x.reshape(lead + (P * B, Q))
+    step = max(1, min(Q, BLOCK_SAMPLES * Q // max(L * int(np.prod(lead)), 1)))
+    for q0 in range(0, Q, step):  # a block of subsequences at a time (cache, memory)
+        q1 = min(Q, q0 + step)
+        # G[..., q, d] = x[..., d Q + q] for q0 <= q < q1, contiguous along d
+        G = np.ascontiguousarray(np.swapaxes(sub[..., q0:q1], -1, -2))
+        Yp = np.fft.rfft(G.reshape(G.shape[:-1] + (P, B)), axis=-1)[..., klo:khi + 1]
+        Xp += np.einsum("...qpk,qk->...pk", Yp, twp[q0:q1])
+        Y = np.fft.rfft(G[..., record_from * B:], axis=-1)[..., lo:hi + 1]
+        Xr += np.einsum("...qk,qk->...k", Y, twr[q0:q1])
+    return Xp[..., kb - klo], Xr[..., mb - lo]

@@ -10,7 +10,7 @@ import numpy as np
 from cubli_sysid.errors import CubliError
 from cubli_sysid.excitation.multisine import Design
 from cubli_sysid.frf.data import OUTPUTS_DEFAULT, DetectionData, FRFData
-from cubli_sysid.frf.lpm import LPM_DEGREE, LPMSpectra, lpm_setup, transient_summary
+from cubli_sysid.frf.lpm import LPM_DEGREE, LPMSetup, LPMSpectra, lpm_setup, transient_summary
 
 #: Transient handling of :func:`estimate_frf`: ``"lpm"`` (robust local polynomial method
 #: on the whole record, transient periods included; :mod:`cubli_sysid.frf.lpm`) or
@@ -157,16 +157,16 @@ def realization_spectra(
         Xc = np.empty((len(signals), F), dtype=complex)
         Xn = np.empty((len(signals), F, check.idx.shape[1]), dtype=complex)
     for j, s in enumerate(signals):
-        x = _checked_signal(design, realization, s, index)
-        Xj = period_spectra(x[:need], N, all_lines, skip=Pt, periods=P)
+        # the kept periods' spectra and, from the same pass, their record's LPM bins
+        Xj, cj, nj = _signal_spectra(design, realization, s, index, all_lines, check,
+                                     record_from=Pt)
         if check is not None:
-            Xc[j], Xn[j] = check.bins(x[Pt * N:need])
+            Xc[j], Xn[j] = cj, nj
         X[j] = Xj[:, :F]
         if want_det:
             Xd[:, j] = Xj[:, F:]
         if use_ref and s == reference and reference_spectrum is None:
             Rk = X[j].mean(axis=0)
-        del x
     if use_ref and Rk is None:
         Rk = period_spectra(np.asarray(realization[reference], dtype=float)[:need], N,
                             lines, skip=Pt, periods=P).mean(axis=0)
@@ -184,13 +184,27 @@ def realization_spectra(
     return np.swapaxes(X, 0, 1) * phase
 
 
-def _checked_signal(design: Design, realization: Mapping[str, np.ndarray], s: str,
-                    index: int) -> np.ndarray:
-    """Signal ``s`` of a realization as a float array, refused unless 1-D, long enough for
-    the design's transient and steady-state periods, and finite over them."""
+def _signal_spectra(design: Design, realization: Mapping[str, np.ndarray], s: str,
+                    index: int, bins: np.ndarray, setup: LPMSetup | None,
+                    record_from: int) -> tuple[np.ndarray, np.ndarray | None,
+                                               np.ndarray | None]:
+    """Signal ``s`` of a realization, refused unless 1-D, long enough for the design's
+    transient and steady-state periods and finite over them, transformed in one pass.
+
+    Returns the spectra of the steady-state periods at ``bins`` (P, K) (the scaling of
+    :func:`period_spectra`) and, with ``setup``, the LPM's excited and neighbour bins of
+    the record of periods ``record_from, ...`` (:meth:`LPMSetup.split`), else None.
+
+    The samples are proved finite by the spectra of every period (a non-finite sample
+    makes its period's spectrum non-finite at every bin), not by a pass of their own. A
+    mapping with an ``unchecked(name)`` method (:class:`cubli_sysid.io.hdf5.LazyRealization`)
+    is read through it, so that its reader does not check them once more; a non-finite
+    value is then reported by the mapping's own (checked) read, naming the file.
+    """
     N, P, Pt = design.samples_per_period, design.periods, design.transient_periods
     need = (Pt + P) * N
-    x = np.asarray(realization[s], dtype=float)
+    read = getattr(realization, "unchecked", None)
+    x = np.asarray(read(s) if callable(read) else realization[s], dtype=float)
     if x.ndim != 1:
         raise CubliError(f"realization {index}: signal {s!r} is not 1-D")
     if x.size < need:
@@ -198,12 +212,32 @@ def _checked_signal(design: Design, realization: Mapping[str, np.ndarray], s: st
             f"realization {index}: signal {s!r} has {x.size} samples = "
             f"{x.size / N:.2f} periods; the design needs {Pt} transient + {P} periods "
             f"= {need} samples (too few periods)")
-    # a finite sum proves every sample finite (NaN/inf propagate); else look closer
-    if not np.isfinite(x[:need].sum()) and not np.all(np.isfinite(x[:need])):
-        bad = int(np.flatnonzero(~np.isfinite(x[:need]))[0])
+    if callable(read) and x.size > need and not np.isfinite(x[need:].sum()):
+        realization[s]  # the checked read refuses what the spectra do not cover
+    from cubli_sysid.frf.banddft import period_record_bins
+
+    with np.errstate(invalid="ignore", over="ignore"):  # a non-finite sample: refused below
+        if setup is not None:
+            Xp, Xr = period_record_bins(x[:need], N, bins, setup.record_bins, record_from)
+            Xc, Xn = setup.split(Xr)
+        else:
+            Xp = np.fft.rfft(x[:need].reshape(Pt + P, N), axis=-1)[:, bins]
+            Xc = Xn = None
+    if not np.all(np.isfinite(Xp)):
+        _refuse_nonfinite(realization, s, index, need)
+    return Xp[Pt:] * (2.0 / N), Xc, Xn
+
+
+def _refuse_nonfinite(realization: Mapping[str, np.ndarray], s: str, index: int,
+                      need: int) -> None:
+    """Raise for the first non-finite sample of signal ``s`` among the first ``need``
+    (the reader's own error if its read checks); return if there is none (values that
+    overflow in the spectra: refused later, by the caller's checks)."""
+    x = realization[s]  # a reader's checked read raises here, naming the file
+    bad = np.flatnonzero(~np.isfinite(np.asarray(x, dtype=float)[:need]))
+    if bad.size:
         raise CubliError(f"realization {index}: signal {s!r} has a non-finite value at "
-                         f"sample {bad}")
-    return x
+                         f"sample {int(bad[0])}")
 
 
 def lpm_realization_spectra(
@@ -262,20 +296,17 @@ def lpm_realization_spectra(
     Xn = np.empty((nz, F, setup.idx.shape[1]), dtype=complex)
     Xd = np.empty((P, nz, det.size), dtype=complex) if want_det else None
     Xp = np.empty((nz, P, F), dtype=complex) if period_out is not None else None
-    F = design.lines.size
     both = np.concatenate([design.lines, det]) if want_det else design.lines
     for j, s in enumerate(signals):  # one signal at a time (peak memory)
-        x = _checked_signal(design, realization, s, index)[:need]
-        Xc[j], Xn[j] = setup.bins(x)
-        if want_det or Xp is not None or (use_ref and s == reference and Rk is None):
-            Xj = period_spectra(x, N, both, skip=Pt, periods=P)  # one FFT for all lines
-            if want_det:
-                Xd[:, j] = Xj[:, F:]
-            if Xp is not None:
-                Xp[j] = Xj[:, :F]
-            if use_ref and s == reference and Rk is None:
-                Rk = Xj[:, :F].mean(axis=0)
-        del x
+        # the record's LPM bins and the periods' spectra from one pass over the samples
+        Xj, Xc[j], Xn[j] = _signal_spectra(design, realization, s, index, both, setup,
+                                           record_from=0)
+        if want_det:
+            Xd[:, j] = Xj[:, F:]
+        if Xp is not None:
+            Xp[j] = Xj[:, :F]
+        if use_ref and s == reference and Rk is None:
+            Rk = Xj[:, :F].mean(axis=0)
     if use_ref and Rk is None:
         Rk = period_spectra(np.asarray(realization[reference], dtype=float)[:need], N,
                             design.lines, skip=Pt, periods=P).mean(axis=0)
@@ -308,7 +339,8 @@ def frf_from_spectra(
     input: str = "u",
     quality: dict | None = None,
 ) -> FRFData:
-    """Eqs. (26)-(30) from aligned spectra ``Z`` of shape (R, P, 1 + ny, F).
+    """Eqs. (26)-(30) from aligned spectra ``Z`` of shape (R, P, 1 + ny, F) (an array, or a
+    sequence of R arrays (P, 1 + ny, F)).
 
     Row 0 of the signal axis is the input U, rows 1.. are the outputs Y. The result is the
     single-input case (``nu = 1``) of :class:`FRFData`; ``C_n`` and ``C_t`` below are kept
@@ -325,15 +357,21 @@ def frf_from_spectra(
     * (30) ``cov G = M C M^H / |U_R|^2`` with ``M = [-G, I]``: first-order propagation
       through ``G = Y/U`` including the cross terms; its diagonal is eq. (30).
     """
-    Z = np.asarray(Z, dtype=complex)
-    R, P, nz, F = Z.shape
+    # an array, or a sequence of the realizations' (P, 1 + ny, F) spectra (not stacked)
+    Z = [np.asarray(z, dtype=complex) for z in Z]
+    if not Z or any(z.ndim != 3 or z.shape != Z[0].shape for z in Z):
+        raise CubliError("the realizations' spectra must all have the shape "
+                         "(periods, 1 + outputs, lines)")
+    R, (P, nz, F) = len(Z), Z[0].shape
     if P < 2:
         raise CubliError(f"{P} period per realization: the noise variance (27) needs at "
                          "least 2 periods (too few periods)")
-    Zr = Z.mean(axis=1)  # (R, nz, F)
-    dp = Z - Zr[:, None]
-    C_r = np.einsum("rpaf,rpbf->rfab", dp, np.conj(dp)) / (P * (P - 1))  # (R, F, nz, nz)
-    C_n = C_r.sum(axis=0) / R**2
+    Zr = np.stack([z.mean(axis=0) for z in Z])  # (R, nz, F)
+    C_n = np.zeros((F, nz, nz), dtype=complex)
+    for r in range(R):  # realization by realization: no scatter array of Z's size
+        dp = Z[r] - Zr[r]
+        C_n += np.einsum("paf,pbf->fab", dp, np.conj(dp)) / (P * (P - 1))  # C^[r]
+    C_n /= R**2
     return frf_from_means(Zr, C_n, fs, N, lines, outputs, periods=P, input=input,
                           quality=quality)
 
@@ -495,7 +533,7 @@ def estimate_frf(
     if transient == "lpm":
         frf = frf_from_lpm(Z, design, outputs, input=input, quality=quality)
     else:
-        frf = frf_from_spectra(np.stack(Z), design.fs, design.samples_per_period,
+        frf = frf_from_spectra(Z, design.fs, design.samples_per_period,
                                design.lines, outputs, input=input, quality=quality)
         frf = with_transient_check(frf, design, check, signals)
     return _with_detection(frf, design, Xd, signals)

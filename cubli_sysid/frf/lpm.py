@@ -30,6 +30,7 @@ are then combined as in eqs. (28)-(29) (:func:`cubli_sysid.frf.estimator.frf_fro
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -172,6 +173,19 @@ class LPMSetup:
         """Samples of the record, ``P_tot N``."""
         return self.N * self.total_periods
 
+    @property
+    def record_bins(self) -> np.ndarray:
+        """The record's DFT bins the method uses, shape (F, 1 + 2 n): each excited bin,
+        then its neighbours (the order :meth:`split` expects)."""
+        return np.concatenate([self.centre[:, None], self.idx], axis=1)
+
+    def split(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The record's DFT at :attr:`record_bins` (``numpy.fft.rfft`` scaling, shape
+        (..., F, 1 + 2 n)) as the excited bins (..., F) and neighbours (..., F, 2 n),
+        scaled by ``2 / L``."""
+        X = X * (2.0 / self.length)
+        return X[..., 0], X[..., 1:]
+
     def bins(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The record's spectrum of one signal at the excited bins (F,) and at their
         neighbours (F, 2 n), scaled by ``2 / L``; ``x`` holds at least ``L`` samples."""
@@ -183,9 +197,7 @@ class LPMSetup:
         from cubli_sysid.frf.banddft import dft_bins
 
         # the band's bins only (the record's whole FFT costs 2-3 x more)
-        X = dft_bins(x[..., :L], np.concatenate([self.centre[:, None], self.idx], axis=1))
-        X *= 2.0 / L
-        return X[..., 0], X[..., 1:]
+        return self.split(dft_bins(x[..., :L], self.record_bins))
 
     def solve(self, Xc: np.ndarray, Xn: np.ndarray) -> LPMSpectra:
         """The LPM from the excited bins ``Xc`` (nz, F) and neighbours ``Xn`` (nz, F, 2 n)
@@ -223,16 +235,28 @@ def lpm_setup(lines: np.ndarray, samples_per_period: int, total_periods: int,
     if dof < 1:
         raise CubliError(f"local polynomial of degree {degree} on 2 x {n} bins leaves no "
                          "degrees of freedom for the noise")
+    lines = np.asarray(lines, dtype=np.int64).reshape(-1)
+    return _setup(lines.tobytes(), N, Pt, int(degree), n)
+
+
+@functools.lru_cache(maxsize=32)
+def _setup(lines_bytes: bytes, N: int, Pt: int, degree: int, n: int) -> LPMSetup:
+    """:func:`lpm_setup` of validated arguments, made once per design (every realization
+    of a log shares it; its arrays are read-only)."""
+    lines = np.frombuffer(lines_bytes, dtype=np.int64)
     L = Pt * N
-    lines = np.asarray(lines, dtype=np.int64)
+    dof = 2 * n - degree - 1
     idx, off = lpm_neighbours(lines, Pt, L // 2 + 1, n)
     # regression on the scaled offsets r / n (conditioning); column s is (r/n)^s
     Kr = (off / float(n))[:, :, None] ** np.arange(degree + 1)  # (F, 2n, d+1)
     KtK_inv = np.linalg.inv(np.einsum("fbs,fbt->fst", Kr, Kr))  # (F, d+1, d+1)
     hat = np.einsum("fst,fbt->fsb", KtK_inv, Kr)  # (F, d+1, 2n): theta = hat @ X_nb
-    return LPMSetup(N=N, total_periods=Pt, degree=int(degree), half_width=n, dof=int(dof),
-                    centre=lines * Pt, idx=idx, K=Kr, hat=hat,
-                    q0=np.real(KtK_inv[:, 0, 0]).copy())
+    setup = LPMSetup(N=N, total_periods=Pt, degree=degree, half_width=n, dof=int(dof),
+                     centre=lines * Pt, idx=idx, K=Kr, hat=hat,
+                     q0=np.real(KtK_inv[:, 0, 0]).copy())
+    for a in (setup.centre, setup.idx, setup.K, setup.hat, setup.q0):
+        a.setflags(write=False)
+    return setup
 
 
 def lpm_spectra(x: np.ndarray, samples_per_period: int, lines: np.ndarray,

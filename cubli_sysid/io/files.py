@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import hashlib
 import os
 import stat
 import tempfile
@@ -348,6 +347,8 @@ def write_bytes_durably(path: str | os.PathLike[str], data: bytes | memoryview) 
 
 def sha256_file(path: str | os.PathLike[str]) -> str:
     """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
+    import hashlib  # (here: OpenSSL's start-up is not paid by every command)
+
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):

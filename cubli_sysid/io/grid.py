@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,9 +41,10 @@ class Segment:
 PIECE = 1 << 16
 
 
-def _circ_phase(times: list[np.ndarray], T: float) -> float:
+def _circ_phase(times: Iterable[np.ndarray], T: float) -> float:
     """Circular mean of ``t mod T`` over the arrays ``times`` (grid phase of stamped
-    samples) [s], summed piece by piece (no complex array of the whole log)."""
+    samples) [s], summed piece by piece (no complex array of the whole log); ``times`` may
+    be a generator (one array at a time)."""
     z, n = 0j, 0
     for t in times:
         for a in range(0, t.size, PIECE):
@@ -140,32 +141,38 @@ def place_on_grid(
     segments: list[Segment] = []
     facts: dict = {"dropped": {}, "duplicates": {}, "jitter": {}, "segments": [],
                    "trimmed": {}}
-    for a, b in _pause_edges(log.tt, gap):
-        sel = {s: (log.tt[s] > a) & (log.tt[s] <= b) for s in names}
-        if any(not m.any() for m in sel.values()):
-            missing = [s for s in names if not sel[s].any()][0]
+    for a, b in _pause_edges(log, gap):
+        spans = {s: log.span(s, a, b) for s in names}
+        if any(i1 <= i0 for i0, i1 in spans.values()):
+            missing = [s for s in names if spans[s][1] <= spans[s][0]][0]
             facts.setdefault("skipped_segments", []).append(
                 {"t": float(a + log.t_ref * 1e-9), "missing": missing})
             continue
-        whole = {s: bool(sel[s].all()) for s in names}  # one segment: no copies
-        ts = {s: log.tt[s] if whole[s] else log.tt[s][sel[s]] for s in names}
-        vs = {s: log.vals[s] if whole[s] else log.vals[s][sel[s]] for s in names}
-        phase, n = _grid_indices(raw, ts, T, facts["jitter"])
-        lo = max(int(n[s].min()) for s in names)
-        hi = min(int(n[s].max()) for s in names)
+        phase, lo, hi = _segment_grid(log, spans, T)
         if hi - lo < 1:
+            for s in names:  # (the receive delays of a too short stretch count too)
+                if log.raw[s].headerless:
+                    _grid_index(log.times(s, spans[s]), phase, T, True, facts["jitter"], s)
             continue
         t_of = _times_since_start(phase, lo, T)
         seg_sig: dict[str, np.ndarray] = {}
-        for s in names:
-            binned = _Binned.of(n[s], vs[s], lo, hi)
+        for s in names:  # signal by signal: one signal's temporaries at a time
+            binned = _Binned.of(_segment_index(log, s, spans[s], phase, T, facts["jitter"]),
+                                log.values(s, spans[s]), lo, hi)
             if binned.trimmed:
                 facts["trimmed"][s] = facts["trimmed"].get(s, 0) + binned.trimmed
             _record_bad_samples(facts, s, binned, t_of)
             _check_tolerance(facts, s, raw[s].topic, max_dropped, source)
+            if binned.count is not None and not binned.count.any():
+                raise CubliError(f"{source}: signal {s} (topic {raw[s].topic}) has no sample "
+                                 f"in the {hi - lo + 1} instants from t = {t_of([0])[0]:.3f} s "
+                                 "after the log start where every signal was logged: "
+                                 "nothing to interpolate from")
             seg_sig[s] = binned.repaired()
+            del binned
         t0 = float(phase + lo * T + log.t_ref * 1e-9)
-        seg_source = _segment_source(raw[names[0]], log.fidx[names[0]], sel[names[0]], source)
+        seg_source = _segment_source(raw[names[0]], log.file_index(names[0], spans[names[0]]),
+                                     source)
         segments.append(Segment(seg_sig, t0, seg_source))
         facts["segments"].append({"t0": t0, "samples": hi - lo + 1, "source": seg_source})
     for _s, j in facts["jitter"].items():
@@ -183,14 +190,20 @@ def _check_signals(raw: Mapping[str, RawSignal], fs: float, source: str) -> None
         r = raw[s]
         if r.values.size == 0:
             raise CubliError(f"{source}: signal {s} (topic {r.topic}) has no samples")
-        bad = ~np.isfinite(r.values)
-        if bad.any():
+        if not np.isfinite(r.values).all():
+            bad = ~np.isfinite(r.values)
             raise CubliError(f"{source}: signal {s} (topic {r.topic}, field {r.field!r}): "
                              f"{int(bad.sum())} NaN/inf sample(s), first at "
                              f"{(r.t_ns[bad][0] - r.t_ns.min()) * 1e-9:.3f} s after its first "
                              "sample")
     for s in names:  # a log at another rate would otherwise show as drops or duplicates
-        dt = np.diff(unique_sorted(raw[s].t_ns)) * 1e-9
+        t = raw[s].t_ns
+        if t.size > 1 and bool(np.all(t[1:] >= t[:-1])):  # in order: no sorted copy
+            d = np.diff(t)
+            dt = d[d != 0] * 1e-9  # (the steps between distinct times, as below)
+            del d
+        else:
+            dt = np.diff(unique_sorted(t)) * 1e-9
         if dt.size >= 8:
             med = float(np.median(dt))
             if abs(med * fs - 1.0) > 0.02:
@@ -204,73 +217,156 @@ def _check_signals(raw: Mapping[str, RawSignal], fs: float, source: str) -> None
 class _SortedLog:
     """Every signal's samples in time order, times counted from the log's first message.
 
-    ``t_ref`` [ns] is the earliest message; ``tt[s]`` times [s] since then, ``vals[s]`` the
-    values and ``fidx[s]`` the file index of each sample (None for a single file).
+    ``t_ref`` [ns] is the earliest message. The times [s] since then
+    (``(t_ns - t_ref) * 1e-9``) are computed again for each use, one signal at a time
+    (:meth:`times`), so no float copy of every signal is held at once; ``order[s]`` is the
+    stable sort of signal ``s`` by those times (None when it is in order already, the
+    usual case: then nothing is copied).
     """
 
+    raw: Mapping[str, RawSignal]
     t_ref: int
-    tt: dict[str, np.ndarray]
-    vals: dict[str, np.ndarray]
-    fidx: dict[str, np.ndarray | None]
+    order: dict[str, np.ndarray | None]
 
     @classmethod
     def of(cls, raw: Mapping[str, RawSignal]) -> _SortedLog:
         """Sort each signal of ``raw`` by time (stable, so duplicates keep their order)."""
-        names = list(raw)
-        t_ref = min(int(raw[s].t_ns.min()) for s in names)
-        tt = {s: (raw[s].t_ns - t_ref) * 1e-9 for s in names}
-        vals, fidx = {}, {}
-        for s in names:
-            fi = raw[s].file_index
-            if tt[s].size < 2 or bool(np.all(tt[s][1:] >= tt[s][:-1])):  # in order: as is
-                vals[s], fidx[s] = raw[s].values, fi
-                continue
-            o = np.argsort(tt[s], kind="stable")
-            tt[s] = tt[s][o]
-            vals[s] = raw[s].values[o]
-            fidx[s] = fi[o] if fi is not None else None
-        return cls(t_ref, tt, vals, fidx)
+        t_ref = min(int(raw[s].t_ns.min()) for s in raw)
+        order: dict[str, np.ndarray | None] = {}
+        for s in raw:
+            tt = (raw[s].t_ns - t_ref) * 1e-9
+            in_order = tt.size < 2 or bool(np.all(tt[1:] >= tt[:-1]))
+            order[s] = None if in_order else np.argsort(tt, kind="stable")
+        return cls(raw, t_ref, order)
+
+    def _sorted(self, a: np.ndarray | None, s: str, span: tuple[int, int] | None
+                ) -> np.ndarray | None:
+        o = self.order[s]
+        if a is None or o is None:
+            return a if a is None or span is None else a[span[0]:span[1]]
+        return a[o if span is None else o[span[0]:span[1]]]
+
+    def times(self, s: str, span: tuple[int, int] | None = None) -> np.ndarray:
+        """Times [s] of signal ``s`` in order (samples ``span[0]:span[1]`` of them; the
+        stamps are picked, then converted: the same numbers as converting all first)."""
+        return (self._sorted(self.raw[s].t_ns, s, span) - self.t_ref) * 1e-9
+
+    def values(self, s: str, span: tuple[int, int] | None = None) -> np.ndarray:
+        """Values of signal ``s`` in time order (a view when in order)."""
+        return self._sorted(self.raw[s].values, s, span)
+
+    def file_index(self, s: str, span: tuple[int, int] | None = None) -> np.ndarray | None:
+        """File index of each sample of ``s`` in time order (None for a single file)."""
+        return self._sorted(self.raw[s].file_index, s, span)
+
+    def time_at(self, s: str, idx: Sequence[int]) -> np.ndarray:
+        """Times [s] of the samples ``idx`` (positions in time order) of signal ``s``: the
+        elements ``idx`` of :meth:`times`, computed alone."""
+        o = self.order[s]
+        at = np.asarray(idx, dtype=np.intp)
+        return (self.raw[s].t_ns[at if o is None else o[at]] - self.t_ref) * 1e-9
+
+    def span(self, s: str, a: float, b: float) -> tuple[int, int]:
+        """The samples of ``s`` (in time order) with ``a < t <= b``: ``(i0, i1)``."""
+        n = self.raw[s].t_ns.size
+        if n:
+            first, last = self.time_at(s, (0, n - 1))
+            if a < first and last <= b:
+                return 0, n  # all of them (one segment: the usual case)
+        tt = self.times(s)
+        return int(np.searchsorted(tt, a, side="right")), \
+            int(np.searchsorted(tt, b, side="right"))
 
 
-def _pause_edges(tt: dict[str, np.ndarray], gap: float) -> list[tuple[float, float]]:
-    """Time intervals ``(a, b]`` [s] between logging pauses longer than ``gap`` [s]."""
-    pooled = np.concatenate(list(tt.values()))
-    pooled.sort()  # in place
-    n = pooled.size - 1  # differences, taken in pieces (no array of them all)
-    breaks = np.concatenate([np.empty(0, np.int64)] + [
-        np.flatnonzero(pooled[a + 1:min(a + PIECE, n) + 1] - pooled[a:min(a + PIECE, n)] > gap)
-        + a for a in range(0, n, PIECE)])
-    edges = np.concatenate([[pooled[0] - 1.0], pooled[breaks] + gap / 2, [pooled[-1] + 1.0]])
+def _pause_edges(log: _SortedLog, gap: float) -> list[tuple[float, float]]:
+    """Time intervals ``(a, b]`` [s] between logging pauses longer than ``gap`` [s].
+
+    A pause is a stretch without a message of any signal: the intersection of every
+    signal's own silences longer than ``gap`` (a sweep over their ends, signal by signal;
+    no pooled array of all times), kept where it is longer than ``gap``."""
+    starts, ends = [], []
+    first, last = np.inf, -np.inf
+    for s in log.raw:
+        tt = log.times(s)
+        if tt.size == 0:
+            continue
+        first, last = min(first, float(tt[0])), max(last, float(tt[-1]))
+        k = np.flatnonzero(tt[1:] - tt[:-1] > gap)
+        starts += [np.array([-np.inf]), tt[k], tt[-1:]]
+        ends += [tt[:1], tt[k + 1], np.array([np.inf])]
+    nsig = len(starts) // 3
+    pauses = np.empty(0)
+    if nsig:
+        at = np.concatenate(starts + ends)
+        step = np.concatenate([np.ones(sum(a.size for a in starts), np.int64),
+                               -np.ones(sum(a.size for a in ends), np.int64)])
+        o = np.lexsort((step, at))  # at a tie, a silence ends before the next one starts
+        at, cover = at[o], np.cumsum(step[o])
+        k = np.flatnonzero(cover[:-1] == nsig)  # every signal silent from at[k] to at[k+1]
+        lo, hi = at[k], at[k + 1]
+        ok = np.isfinite(lo) & np.isfinite(hi)
+        lo, hi = lo[ok], hi[ok]
+        pauses = lo[hi - lo > gap]
+    edges = np.concatenate([[first - 1.0], pauses + gap / 2, [last + 1.0]])
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def _grid_indices(raw: Mapping[str, RawSignal], ts: dict[str, np.ndarray], T: float,
-                  jitter: dict) -> tuple[float, dict[str, np.ndarray]]:
-    """Grid phase [s] of a segment and each sample's grid index; adds to the ``jitter`` facts.
+def _segment_grid(log: _SortedLog, spans: dict[str, tuple[int, int]], T: float
+                  ) -> tuple[float, int, int]:
+    """Grid phase [s] of a segment and its first and last grid index (those every signal
+    reaches): header stamps give the phase (their circular mean), receive times only
+    when no signal has a header stamp (:func:`_headerless_phase`)."""
+    names = list(spans)
+    stamped = [s for s in names if not log.raw[s].headerless]
+    if stamped:  # one signal's times at a time
+        phase = _circ_phase((log.times(s, spans[s]) for s in stamped), T)
+    else:
+        phase = _headerless_phase([log.times(s, spans[s]) for s in names], T)
+    lo, hi = -(1 << 62), 1 << 62
+    for s in names:  # the grid index only grows with the time: its ends are those of t
+        t = log.time_at(s, (spans[s][0], spans[s][1] - 1))
+        ends = _grid_index(t, phase, T, log.raw[s].headerless)
+        lo, hi = max(lo, int(ends[0])), min(hi, int(ends[1]))
+    return phase, lo, hi
+
+
+def _segment_index(log: _SortedLog, s: str, span: tuple[int, int], phase: float, T: float,
+                   jitter: dict) -> np.ndarray:
+    """Grid index of each sample ``span`` of signal ``s`` (:func:`_grid_index`); for header
+    stamps computed piece by piece (no float array of the signal's times)."""
+    if log.raw[s].headerless:  # (the jitter's sums are over the whole stretch)
+        return _grid_index(log.times(s, span), phase, T, True, jitter, s)
+    i0, i1 = span
+    n = np.empty(i1 - i0, np.int64)
+    for a in range(i0, i1, PIECE):
+        b = min(a + PIECE, i1)
+        n[a - i0:b - i0] = _grid_index(log.times(s, (a, b)), phase, T, False)
+    return n
+
+
+def _grid_index(ts: np.ndarray, phase: float, T: float, headerless: bool,
+                jitter: dict | None = None, s: str = "") -> np.ndarray:
+    """Grid index of each time ``ts`` [s] (in order); adds to the ``jitter`` facts.
 
     Header stamps are rounded to the nearest instant; receive times (headerless) are
-    floored, their delay after the instant recorded as jitter.
+    floored, their delay after the instant recorded as jitter (when ``jitter`` is given).
     """
-    names = list(raw)
-    stamped = [s for s in names if not raw[s].headerless]
-    if stamped:
-        phase = _circ_phase([ts[s] for s in stamped], T)
+    x = ts - phase
+    x /= T
+    if headerless:
+        x += 1e-7
+        n = np.floor(x, out=x).astype(np.int64)
     else:
-        phase = _headerless_phase([ts[s] for s in names], T)
-    n: dict[str, np.ndarray] = {}
-    for s in names:
-        if raw[s].headerless:
-            n[s] = np.floor((ts[s] - phase) / T + 1e-7).astype(np.int64)
-            delay = ts[s] - (phase + n[s] * T)
-            j = jitter.setdefault(s, {"min": np.inf, "max": -np.inf, "sum": 0.0, "count": 0})
-            j["min"] = min(j["min"], float(delay.min()))
-            j["max"] = max(j["max"], float(delay.max()))
-            j["sum"] += float(delay.sum())
-            j["count"] += int(delay.size)
-        else:
-            n[s] = np.round((ts[s] - phase) / T).astype(np.int64)
-    return phase, n
-
+        n = np.round(x, out=x).astype(np.int64)
+    del x
+    if headerless and jitter is not None:
+        delay = ts - (phase + n * T)
+        j = jitter.setdefault(s, {"min": np.inf, "max": -np.inf, "sum": 0.0, "count": 0})
+        j["min"] = min(j["min"], float(delay.min()))
+        j["max"] = max(j["max"], float(delay.max()))
+        j["sum"] += float(delay.sum())
+        j["count"] += int(delay.size)
+    return n
 
 @dataclass(frozen=True)
 class _Binned:
@@ -283,7 +379,7 @@ class _Binned:
     """
 
     x: np.ndarray
-    count: np.ndarray
+    count: np.ndarray | None
     dup: np.ndarray
     conflict: np.ndarray
     drop: np.ndarray
@@ -291,19 +387,30 @@ class _Binned:
 
     @classmethod
     def of(cls, n: np.ndarray, values: np.ndarray, lo: int, hi: int) -> _Binned:
-        """Bin samples with grid indices ``n`` onto ``lo..hi``."""
+        """Bin samples with grid indices ``n`` (non-decreasing, as the times they come
+        from; shifted in place) onto ``lo..hi``. ``count`` is None when every instant got
+        exactly one message (nothing to repair or report)."""
         L = hi - lo + 1
-        keep = (n >= lo) & (n <= hi)
-        trimmed = int((~keep).sum())
-        k = n[keep] - lo
-        v = values[keep]
+        i0 = int(np.searchsorted(n, lo, side="left"))  # those kept: one run
+        i1 = int(np.searchsorted(n, hi, side="right"))
+        trimmed = n.size - (i1 - i0)
+        k = n[i0:i1]
+        k -= lo
+        v = values[i0:i1]
+        none = np.empty(0, np.intp)
+        if k.size == L and (L == 0 or (k[0] == 0 and k[-1] == L - 1)) \
+                and not np.any(k[1:] == k[:-1]):  # L distinct indices of 0..L-1, in order
+            del k, n  # (freed before the copy when the caller holds no reference)
+            return cls(np.array(v, dtype=np.float64), None, none, none, none, trimmed)
         cnt = np.bincount(k, minlength=L)
         x = np.full(L, np.nan)
         x[k] = v  # the last of duplicates wins
-        first = np.full(L, np.nan)
-        first[k[::-1]] = v[::-1]  # the first wins
         dup = np.flatnonzero(cnt > 1)
-        conflict = dup[first[dup] != x[dup]]
+        conflict = none
+        if dup.size:
+            first = np.full(L, np.nan)
+            first[k[::-1]] = v[::-1]  # the first wins
+            conflict = dup[first[dup] != x[dup]]
         drop = np.flatnonzero(cnt == 0)
         return cls(x, cnt, dup, conflict, drop, trimmed)
 
@@ -347,10 +454,10 @@ def _check_tolerance(facts: dict, s: str, topic: str, max_dropped: int, source: 
             "(--max-dropped)")
 
 
-def _segment_source(r: RawSignal, fidx: np.ndarray | None, sel: np.ndarray,
-                    source: str) -> str:
-    """The file name(s) a segment's samples ``sel`` of signal ``r`` came from."""
+def _segment_source(r: RawSignal, fidx: np.ndarray | None, source: str) -> str:
+    """The file name(s) a segment's samples of signal ``r`` (file indices ``fidx``) came
+    from."""
     if fidx is not None and r.files:
-        used = np.unique(fidx[sel])
+        used = np.unique(fidx)
         return ", ".join(r.files[i] for i in used)
     return source

@@ -13,7 +13,7 @@ import numpy as np
 
 from cubli_sysid import __version__
 from cubli_sysid.errors import CubliError
-from cubli_sysid.excitation.multisine import Design
+from cubli_sysid.excitation.multisine import Design, multisine
 from cubli_sysid.experiment import SIGNAL_UNITS, Experiment
 from cubli_sysid.io.files import atomic_output
 from cubli_sysid.io.h5safe import (
@@ -89,7 +89,12 @@ def write_design_group(parent: h5py.Group, design: Design) -> h5py.Group:
     g.create_dataset("lines", data=design.lines.astype(np.int64))
     g.create_dataset("amplitudes", data=design.amplitudes)
     g.create_dataset("phases", data=design.phases)
-    g.create_dataset("r", data=design.r())
+    # one realization at a time (a long design's periods would be two arrays of its size)
+    r = g.create_dataset("r", shape=(design.realizations, design.samples_per_period),
+                         dtype=float)
+    for i in range(design.realizations):
+        r[i] = multisine(design.lines, design.amplitudes, design.phases[i],
+                         design.samples_per_period)
     g.create_dataset("detection_lines", data=design.detection_lines.astype(np.int64))
     g["lines"].attrs["unit"] = "DFT bin"
     g["amplitudes"].attrs["unit"] = "A"
@@ -418,12 +423,20 @@ class LazyRealization(Mapping):
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self._names:
             raise KeyError(name)
-        x = read_array(self._g, name, ndim=1)
+        x = self.unchecked(name)
         if not np.isfinite(x.sum()) and not np.all(np.isfinite(x)):  # finite sum: all finite
             bad = int(np.flatnonzero(~np.isfinite(x))[0])
             raise CubliError(f"{self._path}: {self._g.name}/{name}: non-finite value at "
                              f"sample {bad}")
         return x
+
+    def unchecked(self, name: str) -> np.ndarray:
+        """Signal ``name`` checked like ``rz[name]`` except for its values: for a consumer
+        that proves them finite itself (the estimator, from its spectra) and reads
+        ``rz[name]`` for the error when they are not."""
+        if name not in self._names:
+            raise KeyError(name)
+        return read_array(self._g, name, ndim=1)
 
     def __contains__(self, name: object) -> bool:
         return name in self._names  # (Mapping's default would read the data)

@@ -41,6 +41,11 @@ ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 
 #: Message layouts (templates) tried per channel and block by the vectorised JSON decoder.
 JSON_TEMPLATES = 8
+#: JSON messages in a file from which the compiled decoder (:mod:`cubli_sysid.io.mcap_json`,
+#: numba) is used; below, the numpy one (:mod:`cubli_sysid.io.mcap_json_numpy`), because
+#: loading numba costs about 0.45 s of CPU once per process and the compiled pass saves
+#: about 1.3 us per message (both measured, whole processes; the same values).
+JSON_COMPILED_MIN = 350_000
 
 
 class NotFast(Exception):
@@ -67,11 +72,19 @@ class StockDecoders:
     """Message decoders of one file (ROS 2 CDR and JSON), errors as CubliError."""
 
     def __init__(self, fname: str) -> None:
-        from mcap_ros2.decoder import DecoderFactory
-
         self.fname = fname
-        self.factories = [DecoderFactory(), _JsonDecoderFactory()]
+        self._factories: list | None = None
         self.cache: dict[int, Callable] = {}
+
+    @property
+    def factories(self) -> list:
+        """The decoder factories, made (and mcap_ros2's decoder imported) on first use:
+        a file the vectorised decoders read whole never needs them."""
+        if self._factories is None:
+            from mcap_ros2.decoder import DecoderFactory
+
+            self._factories = [DecoderFactory(), _JsonDecoderFactory()]
+        return self._factories
 
     def decoder(self, schema: Any, channel: Any) -> Callable:
         """The decoding function of a channel (CubliError if there is none)."""
@@ -164,6 +177,9 @@ class BlockDecoder:
         #: message layouts learnt per schema (:func:`cubli_sysid.io.mcap_cdr.decode_cdr`)
         self.layouts: dict[tuple, dict] = {}
         self.auto_log_time: dict[str, bool] = {}
+        #: JSON messages the file is expected to hold (summary statistics, else a bound
+        #: from its size); chooses the JSON decoder (:data:`JSON_COMPILED_MIN`)
+        self.json_expected = 0
         self.reset()
 
     def reset(self) -> None:
@@ -226,7 +242,10 @@ class BlockDecoder:
               sc: Any, ch: Any, chans: Sequence[Channel]) -> list[tuple] | None:
         """JSON messages following the first one's layout, vectorised; the others by the
         stock decoder (None: none could be)."""
-        from cubli_sysid.io.mcap_json import decode_json
+        if self.json_expected >= JSON_COMPILED_MIN:
+            from cubli_sysid.io.mcap_json import decode_json
+        else:
+            from cubli_sysid.io.mcap_json_numpy import decode_json
 
         def plans_for(doc: Any) -> list[tuple]:
             return [(c.path, self._stamp_path(c, _has_header(doc))) for c in chans]

@@ -2,331 +2,262 @@
 
 A channel's messages from one writer differ only in their numbers: the first message is
 the template, parsed by :func:`json.loads` with hooks that number its number tokens in text
-order, and the other messages are checked, all at once with numpy, to be the template's
-text with other numbers in their place: every literal stretch between numbers equal to the
-template's, byte for byte, and every number a valid JSON number (a small automaton over
-the number bytes). Such a message is valid JSON with the template's structure, so the
-wanted field is the same number token in every message; it is converted from its text as
-:func:`json.loads` would (integers through int64, then float; the rest by the correctly
-rounded decimal conversion). Messages that do not follow the template are left to the
-stock decoder (see :func:`decode_json`).
+order. One compiled pass (numba, :func:`_walk`) then checks every message against it:
+each literal stretch between numbers equal to the template's byte for byte (compared in
+8-byte words), and each number token -- the run of the bytes ``0-9 + - . e E`` after a
+literal -- one JSON number (:func:`_number`, the grammar of RFC 8259). Such a message is
+the template's text with other JSON numbers in their places: valid JSON with the
+template's structure, so a wanted field is the same token in every message.
+
+Values are :func:`json.loads`'s bit for bit. An integer token of up to 18 digits is read
+exactly in the pass; ``float`` of it rounds as Python's ``float(int)`` (both are the
+correctly rounded int64 to double conversion). The other tokens of the wanted fields
+(decimal numbers, longer integers) are copied out in the pass, joined by commas and
+converted by one ``orjson.loads`` per block: yyjson's correctly rounded conversion, so the
+same doubles as the ``float(text)`` that :func:`json.loads` uses. Where orjson refuses one
+(a number past the double range, which :func:`json.loads` gives as inf) that block's
+tokens are converted by :func:`json.loads`. A message that does not follow the template
+(another layout, an invalid number, a stamp part that is not an integer of up to 18 digits,
+|sec| >= 9e9 or |nanosec| >= 1e17, a stamp in seconds past 9.2e9) is left to the stock
+decoder (see :func:`decode_json`).
+
+The compiled pass is cached on disk by numba; loading numba and it costs about 0.5 s of
+CPU once per process (part of it scipy.linalg, which numba imports).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numba
 import numpy as np
+import orjson
 
-from cubli_sysid.io.channels import get_field
 from cubli_sysid.io.mcap_cdr import Unsupported
-from cubli_sysid.io.mcap_records import gather
+from cubli_sysid.io.mcap_json_numpy import (  # the numba-free reference's pieces
+    _NUMCHARS,
+    MAX_TEMPLATE,
+    _marker,
+    _Num,
+    _sec_nanosec,
+    _template,
+)
 
-#: Longest number token read [bytes] (longer ones: the stock decoder).
-MAX_NUMBER = 40
-#: Largest message handled as a template [bytes].
-MAX_TEMPLATE = 1 << 16
-
-_NUMCHARS = np.zeros(256, dtype=bool)
-_NUMCHARS[list(b"0123456789+-.eE")] = True
-
-
-class _Num:
-    """A number token of the template: its index in text order and whether it is an int."""
-
-    __slots__ = ("index", "is_int")
-
-    def __init__(self, index: int, is_int: bool) -> None:
-        self.index, self.is_int = index, is_int
+#: Longest integer token read in the compiled pass [digits] (|value| < 1e18 < 2**63).
+MAX_INT_DIGITS = 18
 
 
-def _dfa() -> np.ndarray:
-    """Transitions of the JSON number grammar: states 0 start, 1 '-', 2 leading 0, 3 int
-    digits, 4 '.', 5 fraction digits, 6 'e', 7 exponent sign, 8 exponent digits, 9 dead."""
-    t = np.full((10, 256), 9, dtype=np.int8)
-    digits, nz = list(b"0123456789"), list(b"123456789")
-    t[0, ord("-")], t[0, ord("0")], t[0, nz] = 1, 2, 3
-    t[1, ord("0")], t[1, nz] = 2, 3
-    for s in (2, 3):
-        t[s, ord(".")] = 4
-        t[s, [ord("e"), ord("E")]] = 6
-    t[3, digits] = 3
-    t[4, digits] = 5
-    t[5, digits] = 5
-    t[5, [ord("e"), ord("E")]] = 6
-    t[6, [ord("+"), ord("-")]] = 7
-    t[6, digits] = t[7, digits] = 8
-    t[8, digits] = 8
-    return t
+@numba.njit(cache=True, inline="always")
+def _at(buf, q):  # noqa: ANN001, ANN202
+    """``buf[q]`` for ``q >= 0`` (an unsigned index: no negative-index wrap-around code)."""
+    return buf[np.uint64(q)]
 
 
-_DFA_FLAT = _dfa().astype(np.int16).reshape(-1)
-#: 1 for the accepting states of an integer, 2 of a float, else 0.
-_FINAL = np.array([0, 0, 1, 1, 0, 2, 0, 0, 2, 0], dtype=np.int8)
+@numba.njit(cache=True, inline="always")
+def _load8(buf, q):  # noqa: ANN001, ANN202
+    """The 8 bytes at ``buf[q]`` as a little-endian uint64 (compiled to one load)."""
+    v = np.uint64(0)
+    for r in range(8):
+        v |= np.uint64(_at(buf, q + r)) << np.uint64(8 * r)
+    return v
 
 
-def _template(text: bytes) -> tuple[list[bytes], Any]:
-    """Literal stretches around the number tokens (outside strings) of the template, and
-    its document with :class:`_Num` markers in place of the numbers."""
-    literals, cur, i, n = [], bytearray(), 0, len(text)
-    in_str = False
-    while i < n:
-        c = text[i]
-        if in_str:
-            cur.append(c)
-            if c == 0x5C and i + 1 < n:  # backslash: the next byte is escaped
-                cur.append(text[i + 1])
-                i += 1
-            elif c == 0x22:
-                in_str = False
-        elif c == 0x22:
-            in_str = True
-            cur.append(c)
-        elif c == 0x2D or 0x30 <= c <= 0x39:
-            literals.append(bytes(cur))
-            cur = bytearray()
-            while i < n and _NUMCHARS[text[i]]:
-                i += 1
-            continue
-        else:
-            cur.append(c)
-        i += 1
-    literals.append(bytes(cur))
-    count = iter(range(len(literals)))
-    doc = json.loads(text, parse_int=lambda s: _Num(next(count), True),
-                     parse_float=lambda s: _Num(next(count), False))
-    if next(count, None) != len(literals) - 1:
-        raise Unsupported("number tokens of the template not all seen")
-    return literals, doc
+@numba.njit(cache=True, inline="always")
+def _store8(out, q, v):  # noqa: ANN001, ANN202
+    """Store the uint64 ``v`` little-endian at ``out[q:q + 8]`` (compiled to one store)."""
+    for r in range(8):
+        out[np.uint64(q + r)] = np.uint8((v >> np.uint64(8 * r)) & np.uint64(255))
 
 
-def _matches(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list[bytes]
-             ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
-    """Which messages follow the template; the start and length of every number token;
-    whether each token is an integer."""
-    n = start.size
-    ok = np.ones(n, dtype=bool)
-    pos = start.copy()
-    tokens, is_int = [], []
-    width = np.arange(MAX_NUMBER)
-    for j, lit in enumerate(literals):
-        if lit:
-            m = len(lit)
-            fits = pos + m <= end
-            ok &= fits
-            at = np.where(fits, pos, start)[:, None] + np.arange(m)
-            at = np.minimum(at, buf.size - 1)
-            ok &= np.all(buf[at] == np.frombuffer(lit, np.uint8), axis=1)
-            pos = pos + m
-        if j == len(literals) - 1:
-            break
-        at = np.minimum(pos[:, None] + width, buf.size - 1)
-        b = buf[at]
-        num = _NUMCHARS[b] & (at < end[:, None])
-        length = np.where(num.all(axis=1), MAX_NUMBER, np.argmin(num, axis=1))
-        ok &= (length > 0) & (length < MAX_NUMBER)
-        state = np.zeros(n, dtype=np.int16)
-        for k in range(int(length.max(initial=0))):  # the number automaton, column by column
-            nxt = _DFA_FLAT[state * 256 + b[:, k]]
-            state = np.where(k < length, nxt, state)
-        final = _FINAL[state]
-        ok &= final > 0
-        tokens.append((pos.copy(), length))
-        is_int.append(final == 1)
-        pos = pos + length
-    ok &= pos == end
-    return ok, tokens, np.array(is_int)
+@numba.njit(cache=True, inline="always")
+def _digits(buf, q, e):  # noqa: ANN001, ANN202
+    """The end of the run of digits at ``buf[q:e]``."""
+    while q < e and 48 <= _at(buf, q) <= 57:
+        q += 1
+    return q
 
 
-def _literal_at(seg: np.ndarray, pos: np.ndarray, lit: bytes) -> np.ndarray:
-    """Whether ``lit`` is at ``pos`` of ``seg`` (zero-padded past every ``pos``), compared
-    in 8-byte words."""
-    m = len(lit)
-    words = np.frombuffer(lit + b"\0" * (-m % 8), "<u8")
-    ok = np.ones(pos.size, dtype=bool)
-    for i, w in enumerate(words.tolist()):
-        v = gather(seg, pos + 8 * i, "<u8")
-        rest = m - 8 * i
-        if rest < 8:
-            v = v & np.uint64((1 << (8 * rest)) - 1)
-        ok &= v == np.uint64(w)
-    return ok
-
-
-def _columns(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list[bytes]
-             ) -> tuple[np.ndarray, list[np.ndarray]] | None:
-    """Which messages follow the template, and every number token's value per message
-    (int64 if all are integers, else float64; 0 where a message does not follow): the
-    literals compared in words, each token the run of number bytes after them, and all
-    tokens of a column parsed by one :func:`json.loads` of them joined as an array (the
-    stock parser itself: its grammar check and its values). None if a token is not a
-    JSON number or out of range (then :func:`_matches` decides message by message)."""
-    pad = max(len(x) for x in literals) + 16
-    size = end - start
-    lo, hi = int(start.min()), int(end.max())
-    if hi - lo > 2 * int(size.sum()):  # other channels' messages between: gather these
-        e = np.cumsum(size)
-        s = e - size
-        seg = np.zeros(int(e[-1]) + pad, np.uint8)
-        seg[:e[-1]] = buf[np.repeat(start - s, size) + np.arange(int(e[-1]))]
+@numba.njit(cache=True, inline="always")
+def _number(buf, p, e, numchar):  # noqa: ANN001, ANN202
+    """The end of the JSON number token at ``buf[p:e]`` (-1 if the run of number bytes
+    there is not one: ``-? (0 | [1-9][0-9]*) (. [0-9]+)? ([eE] [+-]? [0-9]+)?``, then a
+    byte that is not a number byte), whether it is an integer, and the value of its digits
+    before any ``.`` or exponent (exact for up to 18 digits)."""
+    q = p + 1 if p < e and _at(buf, p) == 45 else p
+    v = 0
+    if q < e and _at(buf, q) == 48:
+        q += 1
+    elif q < e and 49 <= _at(buf, q) <= 57:
+        while q < e and 48 <= _at(buf, q) <= 57:
+            v = v * 10 + (_at(buf, q) - 48)
+            q += 1
     else:
-        seg = np.zeros(hi - lo + pad, np.uint8)
-        seg[:hi - lo] = buf[lo:hi]
-        s, e = start - lo, end - lo
-    stops = np.flatnonzero(~_NUMCHARS[seg])  # the padding ends every run
-    ok = np.ones(start.size, dtype=bool)
-    pos, cols = s.copy(), []
-    tokens = []
-    for j, lit in enumerate(literals):
-        if lit:
-            ok &= pos + len(lit) <= e
-            pos = np.where(ok, pos, s)  # (off the rails: read anywhere inside)
-            ok &= _literal_at(seg, pos, lit)
-            pos = pos + len(lit)
-        if j == len(literals) - 1:
-            break
-        length = np.minimum(stops[np.searchsorted(stops, pos)], e) - pos
-        ok &= length > 0
-        tokens.append((pos, np.maximum(length, 0)))
-        pos = pos + np.maximum(length, 0)
-    ok &= pos == e
-    for p, length in tokens:
-        p, length = p[ok], length[ok]
-        step = length + 1
-        first = np.cumsum(step) - step
-        text = seg[np.repeat(p - first, step) + np.arange(int(step.sum()))]
-        text[first + length] = 0x2C  # ","
-        try:
-            vals = json.loads(b"[" + text[:-1].tobytes() + b"]")
-            arr = np.array(vals)
-            if arr.dtype not in (np.int64, np.float64):  # ints past int64: float(int)
-                arr = np.array(vals, dtype=np.float64)
-        except (ValueError, OverflowError, RecursionError, TypeError):
-            return None
-        vals = arr
-        if vals.dtype not in (np.int64, np.float64) or vals.size != p.size:
-            return None
-        col = np.zeros(ok.size, vals.dtype)
-        col[ok] = vals
-        cols.append(col)
-    return ok, cols
+        return -1, False, v
+    isint = True
+    if q < e and _at(buf, q) == 46:
+        d = _digits(buf, q + 1, e)
+        if d == q + 1:
+            return -1, False, v
+        q, isint = d, False
+    if q < e and (_at(buf, q) | 32) == 101:  # e or E
+        q += 1
+        if q < e and (_at(buf, q) == 43 or _at(buf, q) == 45):
+            q += 1
+        d = _digits(buf, q, e)
+        if d == q:
+            return -1, False, v
+        q, isint = d, False
+    if q < e and numchar[_at(buf, q)]:  # more number bytes: the run is not one number
+        return -1, False, v
+    return q, isint, v
 
 
-def _from_columns(doc: Any, plans: Sequence[tuple], log_time: np.ndarray, ok: np.ndarray,
-                  cols: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The plans' ``(t_ns, values)`` from the token columns of :func:`_columns`, as
-    :func:`decode_json` computes them from the token texts."""
-    out = []
-    for fpath, spath in plans:
-        target = _marker(doc, fpath, "field")
-        v = cols[target.index].astype(np.float64)  # float(value): ints exactly rounded
-        if spath is None:
-            out.append((log_time.astype(np.int64), v))
-            continue
-        st = _marker(doc, spath, "stamp field", number=False)
-        if isinstance(st, _Num):
-            tv = cols[st.index].astype(np.float64) * 1e9
-            if not np.all(np.abs(tv[ok]) < 9.2e18):
-                raise Unsupported("stamp out of range")
-            out.append((np.rint(np.where(ok, tv, 0.0)).astype(np.int64), v))
-            continue
-        parts = _sec_nanosec(st)
-        if not all(cols[p.index].dtype == np.int64 for p in parts):
-            raise Unsupported("an integer field is not an integer in every message")
-        sec, ns = (np.where(ok, cols[p.index], 0) for p in parts)
-        if not np.all(np.abs(sec.astype(np.float64) * 1e9 + ns) < 9.2e18):
-            raise Unsupported("stamp out of range")
-        out.append((sec * 1_000_000_000 + ns, v))
+@numba.njit(cache=True, nogil=True)
+def _walk(buf, start, end, lit, slot, ival, fidx, fbuf):  # noqa: ANN001, ANN202
+    """Check each message ``buf[start[i]:end[i]]`` against the template and read the
+    tokens with ``slot[j] >= 0``: integers of up to MAX_INT_DIGITS digits into
+    ``ival[slot[j], i]`` (``fidx`` stays -1), the others appended to ``fbuf`` (which starts
+    with ``[``), each followed by a comma, their index in ``fidx[slot[j], i]`` (-1 again if
+    the message does not follow). ``lit`` is
+    :func:`_literals` of the template. Returns the mask of the messages that follow, the number of
+    tokens appended and the bytes of ``fbuf`` used."""
+    text, off, words, masks, woff, numchar = lit
+    n, k, size = start.size, off.size - 2, buf.size
+    ok = np.zeros(n, np.bool_)
+    nf, nb = 0, 1
+    for i in range(n):
+        p, e, nf0, nb0, good = start[i], end[i], nf, nb, True
+        for j in range(k + 1):
+            m, w0, w1 = off[j + 1] - off[j], woff[j], woff[j + 1]
+            if p + m > e:
+                good = False
+            elif p + 8 * (w1 - w0) <= size:  # literal compared in 8-byte words
+                for w in range(w0, w1):
+                    if (_load8(buf, p + 8 * (w - w0)) ^ words[w]) & masks[w]:
+                        good = False
+                        break
+            else:
+                for q in range(m):
+                    if _at(buf, p + q) != _at(text, off[j] + q):
+                        good = False
+                        break
+            p += m
+            if not good or j == k:
+                break
+            q, isint, v = _number(buf, p, e, numchar)
+            if q < 0:
+                good = False
+                break
+            col, sign = slot[j], int(_at(buf, p) == 45)
+            if col >= 0 and isint and q - p - sign <= MAX_INT_DIGITS:
+                ival[col, i] = -v if sign else v
+            elif col >= 0:
+                if q + 8 <= size:  # copied in 8-byte words (fbuf has 8 bytes spare)
+                    for r in range(0, q - p, 8):
+                        _store8(fbuf, nb + r, _load8(buf, p + r))
+                else:
+                    for r in range(p, q):
+                        fbuf[np.uint64(nb + r - p)] = _at(buf, r)
+                fbuf[np.uint64(nb + q - p)] = 44
+                fidx[col, i] = nf
+                nf, nb = nf + 1, nb + q - p + 1
+            p = q
+        if good and p == e:
+            ok[i] = True
+        else:
+            nf, nb = nf0, nb0
+            fidx[:, i] = -1
+    return ok, nf, nb
+
+
+@functools.lru_cache(maxsize=64)
+def _literals(literals: tuple[bytes, ...]) -> tuple[np.ndarray, ...]:
+    """The template's literals for :func:`_walk`: their bytes and offsets, as 8-byte words
+    (little-endian, zero-padded) with the mask of the bytes each holds and the word
+    offsets, and the table of number bytes."""
+    words, masks, woff = [], [], [0]
+    for x in literals:
+        for w in range(0, len(x), 8):
+            part = x[w:w + 8]
+            words.append(int.from_bytes(part, "little"))
+            masks.append((1 << (8 * len(part))) - 1)
+        woff.append(len(words))
+    off = np.concatenate([[0], np.cumsum([len(x) for x in literals])]).astype(np.int64)
+    return (np.frombuffer(b"".join(literals) + b"\0", np.uint8), off,
+            np.array(words + [0], np.uint64), np.array(masks + [0], np.uint64),
+            np.array(woff, np.int64), _NUMCHARS)
+
+
+def _tokens(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list[bytes],
+            wanted: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_walk` over the messages: the mask of those that follow the template, the
+    integer value (int64) and index among the parsed tokens (-1: the integer) of each
+    wanted token (rows) per message, and the parsed tokens' values."""
+    n, m = start.size, len(wanted)
+    slot = np.full(len(literals) - 1, -1, np.int64)
+    slot[wanted] = np.arange(m)
+    ival, fidx = np.zeros((m, n), np.int64), np.full((m, n), -1, np.int64)
+    fbuf = np.empty(int((end - start).sum()) + n + 10, np.uint8)
+    fbuf[0] = ord("[")
+    ok, nf, nb = _walk(buf, start, end, _literals(tuple(literals)), slot, ival, fidx, fbuf)
+    return ok, ival, fidx, _decimals(fbuf, nf, nb)
+
+
+def _decimals(fbuf: np.ndarray, nf: int, nb: int) -> np.ndarray:
+    """``float`` of the ``nf`` number tokens of ``fbuf`` (``[`` and comma-separated), bit
+    for bit that of :func:`json.loads`'s values."""
+    if nf == 0:
+        return np.zeros(0)
+    fbuf[nb - 1] = ord("]")
+    text = fbuf[:nb].tobytes()
+    try:
+        vals = orjson.loads(text)
+    except orjson.JSONDecodeError:  # e.g. 1E400, which orjson refuses and json gives as inf
+        vals = json.loads(text)
+    try:
+        out = np.array(vals, dtype=np.float64)  # float(v): long integers correctly rounded
+    except OverflowError:  # an integer past the double range: the stock decoder's error
+        raise Unsupported("integer past the double range") from None
+    if out.shape != (nf,):
+        raise Unsupported("decimal tokens not read one for one")
     return out
 
 
-def _marker(doc: Any, path: tuple, what: str, number: bool = True) -> Any:
-    try:
-        got = get_field(doc, path)
-    except KeyError:
-        raise Unsupported(f"{what} not in the template") from None
-    if number and not isinstance(got, _Num):
-        raise Unsupported(f"{what} is not a number")
-    return got
+def _column(c: int, ival: np.ndarray, fidx: np.ndarray, floats: np.ndarray) -> np.ndarray:
+    """``float(value)`` of wanted token ``c`` as the stock path computes it."""
+    v = ival[c].astype(np.float64)
+    parsed = fidx[c] >= 0
+    v[parsed] = floats[fidx[c][parsed]]
+    return v
 
 
-def _sec_nanosec(st: Any) -> tuple:
-    """The sec and nanosec (or nsec) markers of a stamp record of the template."""
-    for key in ("nanosec", "nsec"):
-        try:
-            parts = (get_field(st, ("sec",)), get_field(st, (key,)))
-        except KeyError:
-            continue
-        if all(isinstance(p, _Num) and p.is_int for p in parts):
-            return parts
-        break
-    raise Unsupported("stamp record without integer sec/nanosec")
+def _stamp_marks(doc: Any, spath: tuple | None) -> tuple:
+    """The stamp of a plan in the template: ``()`` for the log time, ``(number,)`` for
+    seconds, ``(sec, nanosec)`` for a stamp record."""
+    if spath is None:
+        return ()
+    st = _marker(doc, spath, "stamp field", number=False)
+    return (st,) if isinstance(st, _Num) else _sec_nanosec(st)
 
 
-def _numbers(buf: np.ndarray, tok: tuple[np.ndarray, np.ndarray], as_int: bool
-             ) -> np.ndarray:
-    pos, length = tok
-    w = int(length.max(initial=1))
-    at = np.minimum(pos[:, None] + np.arange(w), buf.size - 1)
-    raw = np.where(np.arange(w) < length[:, None], buf[at], 0).astype(np.uint8)
-    text = np.ascontiguousarray(raw).view(f"S{w}").reshape(-1)
-    try:
-        if as_int:
-            return text.astype(np.int64)
-        return text.astype(np.float64)
-    except (ValueError, OverflowError):
-        raise Unsupported("number outside int64 or not convertible") from None
-
-
-def _stamp(buf: np.ndarray, doc: Any, spath: tuple, tokens: list, is_int: np.ndarray,
-           ok: np.ndarray) -> np.ndarray:
-    """Integer ns of a stamp, as :func:`cubli_sysid.io.channels.stamp_nanoseconds`."""
-    try:
-        st = get_field(doc, spath)
-    except KeyError:
-        raise Unsupported("stamp field not in the template") from None
-    if isinstance(st, _Num):
-        v = _value(buf, st, tokens, is_int, ok) * 1e9
-        if not np.all(np.abs(v[ok]) < 9.2e18):
-            raise Unsupported("stamp out of range")
-        return np.rint(np.where(ok, v, 0.0)).astype(np.int64)
-    parts = None
-    for key in ("nanosec", "nsec"):
-        try:
-            parts = (get_field(st, ("sec",)), get_field(st, (key,)))
-            break
-        except KeyError:
-            continue
-    if parts is None or not all(isinstance(p, _Num) and p.is_int for p in parts):
-        raise Unsupported("stamp record without integer sec/nanosec")
-    sec, ns = (_ints(buf, p, tokens, is_int, ok) for p in parts)
-    if not np.all(np.abs(sec.astype(np.float64) * 1e9 + ns) < 9.2e18):
-        raise Unsupported("stamp out of range")
-    return sec * 1_000_000_000 + ns
-
-
-def _ints(buf, marker: _Num, tokens, is_int, ok) -> np.ndarray:  # noqa: ANN001
-    if not np.all(is_int[marker.index][ok]):
-        raise Unsupported("an integer field is not an integer in every message")
-    return np.where(ok, _numbers(buf, tokens[marker.index], True), 0)
-
-
-def _value(buf, marker: _Num, tokens, is_int, ok) -> np.ndarray:  # noqa: ANN001
-    """float(value) as the stock path computes it (ints through int64)."""
-    j = marker.index
-    # integers of up to 18 digits through int64 (json's int, then float: -0 is +0.0);
-    # longer ones are correctly rounded from their text either way
-    ints = is_int[j] & (tokens[j][1] <= 18)
-    out = np.zeros(ok.size)
-    if np.any(ints & ok):
-        sel = ints & ok
-        out[sel] = _numbers(buf, (tokens[j][0][sel], tokens[j][1][sel]), True).astype(float)
-    if np.any(~ints & ok):
-        sel = ~ints & ok
-        out[sel] = _numbers(buf, (tokens[j][0][sel], tokens[j][1][sel]), False)
-    return out
+def _stamps(marks: tuple, log_time: np.ndarray, ok: np.ndarray, col: dict, ival: np.ndarray,
+            fidx: np.ndarray, floats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Integer ns of a stamp, as :func:`cubli_sysid.io.channels.stamp_nanoseconds`, and
+    the mask of the messages whose stamp is read here (the others: the stock decoder)."""
+    if not marks:
+        return log_time.astype(np.int64), ok
+    if len(marks) == 1:
+        tv = _column(col[marks[0].index], ival, fidx, floats) * 1e9
+        ok = ok & (np.abs(tv) < 9.2e18)
+        return np.rint(np.where(ok, tv, 0.0)).astype(np.int64), ok
+    sec, ns = (col[m.index] for m in marks)
+    # integers in this message, small enough for sec * 10**9 + ns to be exact in int64
+    ok = ok & (fidx[sec] < 0) & (fidx[ns] < 0) & (np.abs(ival[sec]) < 9 * 10**9) \
+        & (np.abs(ival[ns]) < 10**17)
+    return ival[sec] * 1_000_000_000 + ival[ns], ok
 
 
 def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: np.ndarray,
@@ -337,7 +268,7 @@ def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: n
     ``plans_for(template document)`` gives the plans: ``(field path, stamp path or None for
     the log time)``. Returns the results and the mask of the messages they hold (the
     others are the stock decoder's). Raises Unsupported if the first message cannot serve
-    as a template or a field is not a number in it.
+    as a template, a field is not a number in it, or no message follows it.
     """
     if start.size == 0 or end[0] - start[0] > MAX_TEMPLATE:
         raise Unsupported("no template")
@@ -345,20 +276,16 @@ def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: n
         literals, doc = _template(bytes(buf[start[0]:end[0]]))
     except (ValueError, RecursionError):
         raise Unsupported("template is not JSON") from None
-    got = _columns(buf, start, end, literals)
-    if got is not None:
-        return _from_columns(doc, plans_for(doc), log_time, *got), got[0]
-    ok, tokens, is_int = _matches(buf, start, end, literals)
+    marks = [(_marker(doc, fpath, "field"), _stamp_marks(doc, spath))
+             for fpath, spath in plans_for(doc)]
+    wanted = sorted({m.index for f, st in marks for m in (f, *st)})
+    col = {t: c for c, t in enumerate(wanted)}
+    start, end = start.astype(np.int64, copy=False), end.astype(np.int64, copy=False)
+    ok, ival, fidx, floats = _tokens(buf, start, end, literals, wanted)
     out = []
-    for fpath, spath in plans_for(doc):
-        try:
-            target = get_field(doc, fpath)
-        except KeyError:
-            raise Unsupported("field not in the template") from None
-        if not isinstance(target, _Num):
-            raise Unsupported("field is not a number")
-        v = _value(buf, target, tokens, is_int, ok)
-        t = log_time.astype(np.int64) if spath is None else _stamp(buf, doc, spath, tokens,
-                                                                   is_int, ok)
-        out.append((t, v))
+    for field, st in marks:
+        t, ok = _stamps(st, log_time, ok, col, ival, fidx, floats)
+        out.append((t, _column(col[field.index], ival, fidx, floats)))
+    if not ok.any():
+        raise Unsupported("no message follows the template")
     return out, ok

@@ -8,17 +8,22 @@ guessed record) and accepts the longest verified stretch. Every accepted record 
 at its true position, so the result is exact whatever the data.
 
 Chunks are decompressed whole up to :data:`PIECE_BYTES`, larger ones in pieces of that
-size (:func:`chunk_pieces`), so a chunk of any size costs bounded memory; the CRC of the
-decompressed bytes is computed on the way.
+size (:func:`chunk_pieces`, :func:`stream_chunk`), so a chunk of any size costs bounded
+memory; the CRC of the decompressed bytes is computed on the way. Many small chunks are
+decompressed and checked at once (:func:`decompress_batch`). Fields of many records are
+read by one gather of byte rows (:func:`byte_rows`, :func:`gather`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from cubli_sysid.io.mcap_common import unique_sorted
 
@@ -72,8 +77,9 @@ def gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
     """Values of ``dtype`` (at most 8 bytes, either byte order) at byte offsets ``at`` of
     ``buf`` (uint8 array), unaligned; ``at + itemsize <= buf.size`` is the caller's.
 
-    Two aligned 64-bit words around each offset are read and shifted together (no
-    per-byte gather); the few offsets in the last word of ``buf`` are read byte by byte.
+    Offsets of one byte phase are one gather of an aligned view; mixed phases one gather
+    of ``itemsize``-byte rows of a sliding window over ``buf`` (a row copy each, no
+    per-byte gather).
     """
     dt = np.dtype(dtype)
     size = dt.itemsize
@@ -85,32 +91,31 @@ def gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
         p = int(phase[0])
         view = buf[p:p + (buf.size - p) // size * size].view(dt)
         return view[(at - p) >> (size.bit_length() - 1)]
-    n8 = buf.size >> 3
-    words = buf[:n8 << 3].view("<u8")
-    q = at >> 3
-    sh = ((at & 7) << 3).astype(np.uint64)
-    tail = q + 1 >= n8
-    if np.any(tail):
-        v = np.empty(at.size, np.uint64)
-        body = ~tail
-        v[body] = _combine(words, q[body], sh[body])
-        idx = at[tail][:, None] + np.arange(size)
-        raw = np.zeros((idx.shape[0], 8), np.uint8)
-        raw[:, :size] = buf[idx]
-        v[tail] = raw.view("<u8").reshape(-1)
+    if not at.size:
+        return np.empty(0, dt)
+    return sliding_window_view(buf, size)[at].view(dt).reshape(-1)
+
+
+def byte_rows(buf: np.ndarray, at: np.ndarray, width: int) -> np.ndarray:
+    """The ``width`` bytes of ``buf`` (uint8 array) from each offset ``at`` (``at >= 0``)
+    as the rows of a new uint8 array (one gather); bytes past the end of ``buf`` are 0."""
+    at = np.asarray(at, np.int64)
+    last = buf.size - width
+    if last < 0:
+        rows = np.zeros((at.size, width), np.uint8)
     else:
-        v = _combine(words, q, sh)
-    if size < 8:
-        v = (v & np.uint64((1 << (8 * size)) - 1)).astype(f"<u{size}")
-    return v.view(dt)
+        rows = sliding_window_view(buf, width)[np.minimum(at, last)]
+    for i in np.flatnonzero(at > last).tolist():
+        a = int(at[i])
+        rows[i] = 0
+        rows[i, :max(buf.size - a, 0)] = buf[a:]
+    return rows
 
 
-def _combine(words: np.ndarray, q: np.ndarray, sh: np.ndarray) -> np.ndarray:
-    lo = words[q]
-    hi = words[q + 1]
-    with np.errstate(over="ignore"):
-        mixed = (lo >> sh) | (hi << (np.uint64(64) - sh))
-    return np.where(sh == 0, lo, mixed)
+def byte_column(rows: np.ndarray, at: int, dtype: str) -> np.ndarray:
+    """The value of ``dtype`` at byte ``at`` of each row of ``rows`` (:func:`byte_rows`)."""
+    size = np.dtype(dtype).itemsize
+    return np.ascontiguousarray(rows[:, at:at + size]).view(dtype).reshape(-1)
 
 
 # --------------------------------------------------------------------------- walking
@@ -232,7 +237,9 @@ def walk_indexed(buf: np.ndarray, start: int, end: int, offsets: np.ndarray, lim
     file's record sequence, whatever the index says. None if the index does not hold up
     (too many gaps, an offset out of range or misaligned): walk without it.
     """
-    offs = unique_sorted(offsets)
+    offs = np.asarray(offsets, np.int64)
+    if offs.size > 1 and not np.all(offs[1:] > offs[:-1]):  # (file order needs no sort)
+        offs = unique_sorted(offs)
     if not offs.size or offs.size > limit or offs[0] < start or offs[-1] > end - 9:
         return None
     ln = gather(buf, offs + 1, "<u8")
@@ -242,23 +249,28 @@ def walk_indexed(buf: np.ndarray, start: int, end: int, offsets: np.ndarray, lim
     ends = offs + 9 + ln
     if np.any(ends[:-1] > offs[1:]):
         return None
-    gap_a = np.concatenate([[start], ends])
-    gap_b = np.concatenate([offs, [end]])
-    gaps = np.flatnonzero(gap_b > gap_a)
-    if gaps.size > 64 + offs.size // 100:
+    inner = np.flatnonzero(offs[1:] > ends[:-1]) + 1  # a stretch before listed record i
+    if inner.size + 2 > 64 + offs.size // 100:
         return None
-    pos, lens = [offs], [ln]
-    for i in gaps.tolist():
-        w = walk_records(buf, int(gap_a[i]), int(gap_b[i]), limit)
-        if w.error or w.stop != gap_b[i]:
+    gaps = [(int(ends[i - 1]), int(offs[i]), i) for i in inner.tolist()]
+    if offs[0] > start:
+        gaps.insert(0, (start, int(offs[0]), 0))
+    if end > ends[-1]:
+        gaps.append((int(ends[-1]), end, offs.size))
+    if not gaps:
+        return Walk(offs, buf[offs], ln, end, "")
+    pos, lens, last = [], [], 0
+    for a, b, i in gaps:  # in file order: listed records, then the stretch before record i
+        w = walk_records(buf, a, b, limit)
+        if w.error or w.stop != b:
             return None
-        pos.append(w.pos)
-        lens.append(w.length)
-    p, length = np.concatenate(pos), np.concatenate(lens)
+        pos += [offs[last:i], w.pos]
+        lens += [ln[last:i], w.length]
+        last = i
+    p = np.concatenate([*pos, offs[last:]])
+    length = np.concatenate([*lens, ln[last:]])
     if p.size > limit:
         return None
-    order = np.argsort(p, kind="stable")
-    p, length = p[order], length[order]
     return Walk(p, buf[p], length, end, "")
 
 
@@ -376,24 +388,29 @@ def chunk_headers(buf: np.ndarray, pos: np.ndarray, length: np.ndarray) -> dict:
     end = pos + 9 + length
     ok = length >= 40
     p = np.where(ok, pos, 0)
-    usize = gather(buf, p + 9 + 16, "<u8")
-    crc = gather(buf, p + 9 + 24, "<u4")
-    clen = gather(buf, p + 9 + 28, "<u4").astype(np.int64)
+    rows = byte_rows(buf, p, 53)  # fixed fields, a name of up to 4 bytes, data length
+    usize = byte_column(rows, 25, "<u8")
+    crc = byte_column(rows, 33, "<u4")
+    clen = byte_column(rows, 37, "<u4").astype(np.int64)
     ok &= clen <= 4
     clen = np.where(ok, clen, 0)
     at = p + 9 + 32
     ok &= clen <= end - at - 8
-    name = np.zeros(pos.size, np.int64)  # the name's bytes, little-endian
-    for i in range(4):
-        b = buf[np.where(ok & (clen > i), at + i, 0)].astype(np.int64)
-        name |= np.where(clen > i, b << (8 * i), 0)
+    # the name's bytes, little-endian
+    name = byte_column(rows, 41, "<u4").astype(np.int64) & ((1 << (8 * clen)) - 1)
     comp = np.full(pos.size, -1, np.int64)
     for code, cname in enumerate(CHUNK_COMPRESSIONS):
         key = int.from_bytes(cname.encode(), "little")
         comp[(clen == len(cname)) & (name == key)] = code
     ok &= comp >= 0
     dat = at + clen
-    dlen = gather(buf, np.where(ok, dat, 0), "<u8")
+    dlen = np.zeros(pos.size, np.uint64)
+    for c in range(5):  # the data length after a name of c bytes
+        sel = clen == c
+        if sel.all():
+            dlen = byte_column(rows, 41 + c, "<u8")
+        elif sel.any():
+            dlen[sel] = byte_column(rows[sel], 41 + c, "<u8")
     ok &= dlen <= np.maximum(end - dat - 8, 0).astype(np.uint64)
     dlen = np.where(ok, dlen, 0).astype(np.int64)
     usize = np.where(ok, usize, 0)
@@ -462,6 +479,90 @@ def decompress_whole(head: ChunkHeader, data: memoryview) -> bytes:
     return out
 
 
+_XXH = (2654435761, 2246822519, 3266489917, 668265263, 374761393)  # xxh32's primes
+
+
+def _xxh32_10(rows: np.ndarray) -> np.ndarray:
+    """xxh32 (seed 0) of the 10 bytes of each row of ``rows`` (uint8, n x 10)."""
+    p1, p2, p3, p4, p5 = (np.uint64(x) for x in _XXH)
+    m = np.uint64(0xFFFFFFFF)
+
+    def rotl(h: np.ndarray, r: int) -> np.ndarray:
+        return ((h << np.uint64(r)) | (h >> np.uint64(32 - r))) & m
+
+    h = np.full(rows.shape[0], (_XXH[4] + 10) & 0xFFFFFFFF, np.uint64)
+    for at in (0, 4):
+        w = byte_column(rows, at, "<u4").astype(np.uint64)
+        h = rotl((h + w * p3) & m, 17) * p4 & m
+    for at in (8, 9):
+        h = rotl((h + rows[:, at].astype(np.uint64) * p5) & m, 11) * p1 & m
+    for shift, prime in ((15, p2), (13, p3)):
+        h = (h ^ (h >> np.uint64(shift))) * prime & m
+    return h ^ (h >> np.uint64(16))
+
+
+def lz4_blocks(buf: np.ndarray, start: np.ndarray, length: np.ndarray,
+               usize: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the chunk data at ``start`` (``length`` bytes) is an LZ4 frame of one
+    compressed block holding ``usize`` bytes, as the frame decoder would accept it: version
+    1, content size stated and equal to ``usize`` (at most the block maximum), no
+    dictionary, block or content checksum, header checksum right, the end mark ending the
+    data. Returns that mask and each block's start and length (for
+    ``lz4.block.decompress``; the others are the frame decoder's to word)."""
+    rows = byte_rows(buf, start, 19)  # magic, FLG, BD, content size, HC, block size
+    flg, bd = rows[:, 4], rows[:, 5]
+    blen = byte_column(rows, 15, "<u4").astype(np.int64)
+    most = np.int64(1) << (2 * ((bd.astype(np.int64) >> 4) & 7) + 8)  # block maximum
+    ok = (byte_column(rows, 0, "<u4") == 0x184D2204) & ((flg == 0x68) | (flg == 0x48))
+    ok &= ((bd & 0x8F) == 0) & (bd >= 0x40)
+    ok &= (byte_column(rows, 6, "<u8") == usize.astype(np.uint64)) & (usize <= most)
+    ok &= ((_xxh32_10(rows[:, 4:14]) >> np.uint64(8)) & np.uint64(0xFF)) == rows[:, 14]
+    ok &= (blen > 0) & (blen <= most) & (length == 15 + 4 + blen + 4)
+    end = np.where(ok, start + 19 + blen, 0)
+    ok &= gather(buf, np.minimum(end, buf.size - 4), "<u4") == 0
+    return ok, start + 19, blen
+
+
+def decompress_batch(src: memoryview, comp: int, start: np.ndarray, length: np.ndarray,
+                     usize: np.ndarray, crc: np.ndarray) -> bytes | None:
+    """The decompressed bytes of many small chunks of ``src``, joined in order, or None if
+    any does not decompress to exactly its ``usize`` or fails its CRC (``crc`` 0: none):
+    the caller then goes chunk by chunk, to find and word the failing one.
+
+    ``comp`` (a code of :data:`CHUNK_COMPRESSIONS`) is shared by all chunks; their data
+    are ``start``, ``length`` (arrays of offsets into ``src``; for lz4 those of the frames'
+    single blocks, :func:`lz4_blocks`). zstd frames are decompressed in one call
+    (``multi_decompress_to_buffer``, each to exactly its size), lz4 blocks by
+    ``lz4.block.decompress`` mapped over them, and ``zlib.crc32`` is mapped over the
+    results: no Python step per chunk.
+    """
+    import zstandard
+
+    n = len(start)
+    seg = np.stack([start, length], axis=1).astype("<u8")
+    try:
+        pieces = zstandard.BufferWithSegments(src, seg.tobytes())
+        if comp == 1:
+            out = list(_zstd().multi_decompress_to_buffer(
+                pieces, decompressed_sizes=usize.astype("<u8").tobytes()))
+        elif comp == 2:
+            import lz4.block
+
+            out = list(map(lz4.block.decompress, pieces, usize.tolist()))
+        else:
+            out = list(pieces)
+    except Exception:  # noqa: BLE001 - any decoder failure on untrusted bytes
+        return None
+    if comp == 0 and not np.array_equal(length, usize):
+        return None
+    if comp == 2 and not np.array_equal(np.fromiter(map(len, out), np.int64, n), usize):
+        return None  # (zstd checks each size itself)
+    got = np.fromiter(map(zlib.crc32, out), np.int64, n)
+    if np.any((crc != 0) & (got != crc)):
+        return None
+    return b"".join(out)
+
+
 _ZSTD: list = []
 
 
@@ -504,6 +605,85 @@ def _raw_pieces(comp: str, data: memoryview, size: int, piece: int) -> Iterator[
         if dec.eof or (dec.needs_input and not out):
             return
         out = dec.decompress(b"", max_length=piece)
+
+
+def id_table(ids) -> np.ndarray:  # noqa: ANN001 - any iterable of channel ids
+    """Boolean lookup table over all uint16 channel ids: True for ``ids``."""
+    t = np.zeros(1 << 16, dtype=bool)
+    t[np.fromiter(ids, np.int64)] = True
+    return t
+
+
+def stream_chunk(head: ChunkHeader, data: memoryview, st) -> bytes:  # noqa: ANN001
+    """A large chunk decompressed piece by piece; only its schema, channel and wanted (or
+    not yet defined) message records are kept. Returns them joined (a valid record
+    sequence); the CRC covers every decompressed byte. ``st`` holds the schemas and
+    channels met (``channels``, ``wanted`` ids, ``record(mv, op, pos, length)``)."""
+    crc, carry, skip, nrec = 0, b"", 0, 0
+    limit = record_limit(head)
+    kept: list[bytes] = []
+    for piece in chunk_pieces(head, data):
+        crc = zlib.crc32(piece, crc)
+        if skip:
+            drop = min(skip, len(piece))
+            piece, skip = piece[drop:], skip - drop
+        if not piece:
+            continue
+        joined = carry + piece if carry else piece
+        arr = np.frombuffer(joined, dtype=np.uint8)
+        w = walk_records(arr, 0, arr.size, limit=limit - nrec)
+        nrec += w.pos.size
+        if nrec > limit:
+            raise RecordError(too_many_records(head, limit))
+        kept.append(_kept_records(arr, w, st))
+        carry, skip = _carry(joined, w.stop, st)
+    if carry or skip:
+        raise RecordError("its records do not fill it (the last one is cut)")
+    if head.crc != 0 and crc != head.crc:
+        raise RecordError(f"CRC mismatch (stored {head.crc:#010x}, computed {crc:#010x})")
+    return b"".join(kept)
+
+
+def _kept_records(arr: np.ndarray, w, st) -> bytes:  # noqa: ANN001
+    """Schema and channel records (parsed on the way) and the messages not known to be
+    unwanted, as one byte string."""
+    mv = memoryview(arr)
+    for j in np.flatnonzero((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)).tolist():
+        with contextlib.suppress(RecordError):
+            st.record(mv, int(w.op[j]), int(w.pos[j]), int(w.length[j]))
+    msg = (w.op == OP_MESSAGE) & (w.length >= 2)
+    cid = np.where(msg, gather(arr, np.where(msg, w.pos + 9, 0), "<u2"), 0)
+    unwanted = msg & id_table(st.channels)[cid] & ~id_table(st.wanted)[cid]
+    keep = np.flatnonzero(((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)
+                           | (w.op == OP_MESSAGE)) & ~unwanted)
+    if not keep.size:
+        return b""
+    cut = np.flatnonzero(np.diff(keep) != 1)  # runs of consecutive kept records
+    first = np.concatenate([keep[:1], keep[cut + 1]])
+    last = np.concatenate([keep[cut], keep[-1:]])
+    ends = w.pos[last] + 9 + w.length[last]
+    return b"".join(mv[a:b] for a, b in zip(w.pos[first].tolist(), ends.tolist(),
+                                            strict=True))
+
+
+def too_many_records(head: ChunkHeader, limit: int) -> str:
+    """Why a chunk with more than ``limit`` records is refused."""
+    if limit < MAX_CHUNK_RECORDS:
+        return (f"more than {limit} records from {head.data_length} compressed bytes (over "
+                f"{MAX_RECORDS_PER_BYTE} a byte: a zip bomb, not a log)")
+    return f"more than {limit} records"
+
+
+def _carry(joined: bytes, stop: int, st) -> tuple[bytes, int]:  # noqa: ANN001
+    """What to keep of a record cut by the piece end: its bytes (wanted or unknown), or
+    the count of bytes still to skip (an unwanted message)."""
+    rest = len(joined) - stop
+    if rest >= 11:
+        op, ln = struct.unpack_from("<BQ", joined, stop)
+        (cid,) = struct.unpack_from("<H", joined, stop + 9)
+        if op == OP_MESSAGE and cid in st.channels and cid not in st.wanted:
+            return b"", 9 + ln - rest
+    return joined[stop:], 0
 
 
 def message_fields(buf: np.ndarray, pos: np.ndarray, length: np.ndarray) -> dict:

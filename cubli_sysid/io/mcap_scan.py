@@ -5,8 +5,10 @@ data-section CRC before anything is decoded, and decompresses each chunk (whole,
 bounded pieces if it is large) with its size and CRC checked. Small chunks are batched: their
 decompressed bytes are joined and walked at once (records never cross a chunk, so the join
 is a valid record sequence; every chunk start is checked to be a record start); the headers
-of a run of chunk records are read at once (:func:`chunk_headers`), so a small chunk costs
-one decompression call and one CRC in a tight loop (:meth:`_Chunks.add_run`). A chunk that
+of a run of chunk records are read at once (:func:`chunk_headers`), and small chunks of one
+compression in a row are decompressed, their sizes and CRCs checked, a batch at a time in a
+few C calls (:func:`decompress_batch`, :meth:`_Chunks.add_run`); a batch that fails any
+check goes chunk by chunk, so the failing chunk is found and worded. A chunk that
 fails any check never gives a value: the file is refused with the chunk's offset, size,
 reason and topics, or, with ``salvage``, the chunk is dropped and reported. A file that
 simply ends early (a recording cut off) gives what was read before the cut, with a warning.
@@ -34,8 +36,6 @@ import numpy as np
 from cubli_sysid.errors import CubliError
 from cubli_sysid.io.mcap_common import MCAP_MAGIC
 from cubli_sysid.io.mcap_records import (
-    MAX_CHUNK_RECORDS,
-    MAX_RECORDS_PER_BYTE,
     OP_CHANNEL,
     OP_CHUNK,
     OP_DATA_END,
@@ -51,23 +51,27 @@ from cubli_sysid.io.mcap_records import (
     SchemaRecord,
     check_plausible,
     chunk_headers,
-    chunk_pieces,
+    decompress_batch,
     decompress_whole,
-    gather,
+    id_table,
+    lz4_blocks,
     message_fields,
     parse_channel,
     parse_chunk,
     parse_message_index,
     parse_schema,
     record_limit,
+    stream_chunk,
+    too_many_records,
     walk_indexed,
     walk_records,
     zstd_context,
 )
 from cubli_sysid.io.mcap_summary import guided_top_walk, summary_index, summary_info
 
-#: Decompressed bytes of small chunks joined into one block.
-BLOCK_BYTES = 32 << 20
+#: Decompressed bytes of small chunks joined into one block (decoded while in the CPU's
+#: cache: 4 MiB blocks decode 1.3 to 1.5 x faster than 32 MiB ones).
+BLOCK_BYTES = 4 << 20
 #: Chunks of at least this many decompressed bytes are a block of their own.
 ALONE_BYTES = 1 << 20
 #: Average chunk size from which the records are found through the message indexes.
@@ -303,18 +307,22 @@ class _State:
                 self.wanted.add(ch.id)
             else:
                 self.wanted.discard(ch.id)
-            sc = self.schemas.get(ch.schema_id)
-            self.report.channels.setdefault(
-                ch.topic, (sc.name if sc else "", ch.message_encoding,
-                           sc.encoding if sc else ""))
+            self._note(ch)
+
+    def _note(self, ch: ChannelRecord) -> None:
+        sc = self.schemas.get(ch.schema_id)
+        self.report.channels.setdefault(
+            ch.topic, (sc.name if sc else "", ch.message_encoding, sc.encoding if sc else ""))
 
     def preset(self, schemas: dict, channels: dict) -> None:
-        """Start from known schemas and channels (a summary's)."""
+        """Start from known schemas and channels (a summary's; their Channel records may
+        sit in chunks that are skipped)."""
         self.schemas.update(schemas)
         for ch in channels.values():
             self.channels[ch.id] = ch
             if self.want(ch):
                 self.wanted.add(ch.id)
+            self._note(ch)
 
     def topics(self, ids: Iterator[int]) -> tuple[str, ...]:
         return tuple(sorted({self.channels[i].topic for i in ids if i in self.channels}))
@@ -439,14 +447,20 @@ def _emit(buf: np.ndarray, pos: np.ndarray, length: np.ndarray, st: _State,
     consume(Block(buf, fields, st.schemas, st.channels))
 
 
-def id_table(ids) -> np.ndarray:  # noqa: ANN001 - any iterable of channel ids
-    """Boolean lookup table over all uint16 channel ids: True for ``ids``."""
-    t = np.zeros(1 << 16, dtype=bool)
-    t[np.fromiter(ids, np.int64)] = True
-    return t
-
-
 # --------------------------------------------------------------------------- chunks
+
+
+@dataclass
+class _Part:
+    """Decompressed chunks joined (file order): their top-walk record numbers ``ks`` (-1:
+    not from the top walk), ``sizes`` and record ``limits`` (arrays); ``head`` is the
+    header of a single chunk if at hand (else parsed again if needed)."""
+
+    data: bytes
+    ks: np.ndarray
+    sizes: np.ndarray
+    limits: np.ndarray
+    head: ChunkHeader | None = None
 
 
 class _Chunks:
@@ -456,8 +470,7 @@ class _Chunks:
                  report: FileReport, consume, top, index: dict | None) -> None:  # noqa: ANN001
         self.name, self.mv, self.st, self.salvage = name, mv, st, salvage
         self.report, self.consume, self.top, self.index = report, consume, top, index
-        #: (header or None: parse it again if needed, k, decompressed bytes, record limit)
-        self.pending: list[tuple[ChunkHeader | None, int | None, bytes, int]] = []
+        self.pending: list[_Part] = []
         self.bytes = 0
 
     def add(self, k: int | None, pos: int, ln: int, vouched_only: bool) -> None:
@@ -484,63 +497,124 @@ class _Chunks:
             return
         self.report.chunks_read += 1
         self.report.crc_checked += head.crc != 0
+        part = _Part(data, np.array([-1 if k is None else k]), np.array([len(data)]),
+                     np.array([record_limit(head)]), head)
         if len(data) >= ALONE_BYTES:  # big enough on its own: no copy into a batch
             self.flush()
-            self.pending.append((head, k, data, record_limit(head)))
+            self.pending.append(part)
             self.flush()
             return
-        self.pending.append((head, k, data, record_limit(head)))
-        self.bytes += len(data)
+        self._append(part)
+
+    def _append(self, part: _Part) -> None:
+        self.pending.append(part)
+        self.bytes += len(part.data)
         if self.bytes >= BLOCK_BYTES:
             self.flush()
 
     def add_run(self, ks: np.ndarray, vouched_only: bool) -> None:
         """The chunk records ``ks`` of the top walk (in file order), their headers read at
-        once (:func:`chunk_headers`): each regular small chunk is decompressed and its
-        size and CRC checked in a tight loop; every other chunk (irregular, large, without
-        CRC after a data-section CRC failure, skippable by the summary, or failing a
-        check) goes through :meth:`add`, which words any refusal."""
+        once (:func:`chunk_headers`). Regular small chunks of one compression in a row are
+        decompressed and their sizes and CRCs checked a batch at a time, in a few C calls
+        (:func:`decompress_batch`; a batch that fails goes chunk by chunk); every other
+        chunk (irregular, large, without CRC after a data-section CRC failure, skippable by
+        the summary, or failing a check) goes through :meth:`add`, which words any
+        refusal."""
         pos, ln = self.top.pos[ks], self.top.length[ks]
-        h = chunk_headers(np.frombuffer(self.mv, np.uint8), pos, ln)
+        buf = np.frombuffer(self.mv, np.uint8)
+        h = chunk_headers(buf, pos, ln)
+        if self.index is not None:  # chunks the summary shows to hold no wanted channel
+            skip = h["regular"] & self.index["map"].skippable(
+                pos, id_table(self.st.wanted), id_table(self.st.channels))
+            n = int(np.count_nonzero(skip))
+            self.report.chunks += n
+            self.report.chunks_skipped += n
+            keep = np.flatnonzero(~skip)
+            ks, pos, ln = ks[keep], pos[keep], ln[keep]
+            h = {key: v[keep] for key, v in h.items()}
+            if not ks.size:
+                return
         fast = h["regular"] & (h["usize"] < ALONE_BYTES)
         if vouched_only:
             fast &= h["crc"] != 0
-        if self.index is not None:
-            fast &= np.array([not self._skippable(p) for p in pos.tolist()], dtype=bool)
-        limits = h["limit"]
+        h["k"], h["pos"], h["length"], h["fast"] = ks, pos, ln, fast
+        lz4 = h["comp"] == 2
+        h["batch_start"], h["batch_length"] = h["data_start"], h["data_length"]
+        if np.any(lz4):  # lz4 frames of one block: the blocks are batched
+            ok, bstart, blen = lz4_blocks(buf, h["data_start"], h["data_length"], h["usize"])
+            lz4 &= ok
+            h["batch_start"] = np.where(lz4, bstart, h["data_start"])
+            h["batch_length"] = np.where(lz4, blen, h["data_length"])
+        group = np.where(fast & (h["usize"] > 0) & ((h["comp"] != 2) | lz4), h["comp"], -1)
+        cut = np.flatnonzero(np.diff(group) != 0) + 1
+        for a, b in zip([0, *cut.tolist()], [*cut.tolist(), ks.size], strict=True):
+            if group[a] < 0:
+                self._one_by_one(h, a, b, vouched_only)
+                continue
+            blocks = np.cumsum(h["usize"][a:b]) // BLOCK_BYTES  # batches of BLOCK_BYTES
+            sub = a + np.flatnonzero(np.diff(blocks) != 0) + 1
+            for lo, hi in zip([a, *sub.tolist()], [*sub.tolist(), b], strict=True):
+                self._batch(h, lo, hi, vouched_only)
+
+    def _batch(self, h: dict, a: int, b: int, vouched_only: bool) -> None:
+        """Chunks ``a .. b - 1`` of the run ``h`` (regular, small, one compression) in one
+        batch (:func:`decompress_batch`), or one by one if the batch fails a check."""
+        usize, crc = h["usize"][a:b], h["crc"][a:b]
+        data = decompress_batch(self.mv, int(h["comp"][a]), h["batch_start"][a:b],
+                                h["batch_length"][a:b], usize, crc)
+        if data is None:
+            self._one_by_one(h, a, b, vouched_only)
+            return
+        self.report.chunks += b - a
+        self.report.chunks_read += b - a
+        self.report.crc_checked += int(np.count_nonzero(crc))
+        part = _Part(data, h["k"][a:b], usize, h["limit"][a:b])
+        if len(data) < BLOCK_BYTES // 2:
+            self._append(part)
+            return
+        self.flush()  # a block of its own (no copy into a larger one)
+        self.pending.append(part)
+        self.flush()
+
+    def _one_by_one(self, h: dict, a: int, b: int, vouched_only: bool) -> None:
+        """Chunks ``a .. b - 1`` of the run ``h``: each fast one decompressed and its size
+        and CRC checked in a tight loop, every other one (or one failing) by :meth:`add`."""
         zstd, crc32, mv = zstd_context(), zlib.crc32, self.mv
         read = checked = 0
+        cols = [h[key][a:b].tolist() for key in ("k", "fast", "pos", "length", "comp",
+                                                   "data_start", "data_length", "usize",
+                                                   "crc", "limit")]
+        got: list[tuple[bytes, int, int, int]] = []  # (data, k, size, limit) not yet handed on
         try:
-            for k, ok, p, n, comp, a, m, us, cap, crc, lim in zip(
-                    ks.tolist(), fast.tolist(), pos.tolist(), ln.tolist(), h["comp"].tolist(),
-                    h["data_start"].tolist(), h["data_length"].tolist(), h["usize"].tolist(),
-                    np.maximum(h["usize"], 1).tolist(), h["crc"].tolist(), limits.tolist(),
-                    strict=True):
+            for k, ok, p, n, comp, a0, m, us, crc, lim in zip(*cols, strict=True):
                 data = None
                 if ok:
                     try:
-                        data = (zstd.decompress(mv[a:a + m], max_output_size=cap)
-                                if comp == 1 else bytes(mv[a:a + m]) if comp == 0 else None)
+                        data = (zstd.decompress(mv[a0:a0 + m], max_output_size=max(us, 1))
+                                if comp == 1 else bytes(mv[a0:a0 + m]) if comp == 0 else None)
                     except Exception:  # noqa: BLE001 - worded by add() below
                         data = None
                 if data is None or len(data) != us or (crc and crc32(data) != crc):
+                    self._append_parts(got)
                     self.add(k, p, n, vouched_only)  # the careful path (and its refusal)
                     continue
                 read += 1
                 checked += crc != 0
-                self.pending.append((None, k, data, lim))
-                self.bytes += us
-                if self.bytes >= BLOCK_BYTES:
-                    self.flush()
+                got.append((data, k, us, lim))
+                if len(got) >= 4096:
+                    self._append_parts(got)
+            self._append_parts(got)
         finally:  # (a flush may refuse a chunk of the batch and report it)
             self.report.chunks += read
             self.report.chunks_read += read
             self.report.crc_checked += checked
 
-    def _skippable(self, pos: int) -> bool:
-        """The summary shows the chunk at ``pos`` to hold no wanted channel."""
-        return pos in self.index["chunks"] and not (self.index["chunks"][pos] & self.st.wanted) \
-            and not self._may_define_channels(pos)
+    def _append_parts(self, got: list) -> None:
+        """Hand on the chunks ``got`` (data, k, size, limit) as one part; empties it."""
+        if got:
+            data, k, us, lim = zip(*got, strict=True)
+            self._append(_Part(b"".join(data), np.array(k), np.array(us), np.array(lim)))
+            got.clear()
 
     def _head(self, k: int) -> ChunkHeader:
         """The header of chunk record ``k`` of the top walk (parsed again)."""
@@ -558,7 +632,7 @@ class _Chunks:
                 raise RecordError(f"CRC mismatch (stored {head.crc:#010x}, computed "
                                   f"{zlib.crc32(out):#010x})")
             return out
-        return _stream_chunk(head, data, self.st)
+        return stream_chunk(head, data, self.st)
 
     def refuse(self, k: int | None, head: ChunkHeader, reason: str) -> None:
         """Record a failed chunk; raise unless salvaging or it held no wanted channel."""
@@ -593,23 +667,23 @@ class _Chunks:
             j += 1
         return ids, count
 
-    def _walk(self, pending: list, buf: np.ndarray, starts: np.ndarray, limit: int):  # noqa: ANN202
+    def _walk(self, ks: np.ndarray, buf: np.ndarray, starts: np.ndarray, limit: int):  # noqa: ANN202
         """The records of the joined chunks: guided by their message indexes where the
         chunks are large enough to gain from it (:func:`walk_indexed`), else walked."""
-        if buf.size >= INDEXED_WALK_BYTES * len(pending):
-            offs = self._index_offsets(pending, starts)
+        if buf.size >= INDEXED_WALK_BYTES * ks.size:
+            offs = self._index_offsets(ks, starts)
             if offs is not None:
                 w = walk_indexed(buf, 0, buf.size, offs, limit)
                 if w is not None:
                     return w
         return walk_records(buf, 0, buf.size, limit=limit)
 
-    def _index_offsets(self, pending: list, starts: np.ndarray) -> np.ndarray | None:
+    def _index_offsets(self, ks: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
         """Record offsets (in the joined buffer) the chunks' MessageIndex records list."""
         parts = []
         top = self.top
-        for (_head, k, _data, _limit), base in zip(pending, starts.tolist(), strict=True):
-            if k is None:
+        for k, base in zip(ks.tolist(), starts.tolist(), strict=True):
+            if k < 0:
                 return None
             j, found = k + 1, False
             while j < top.op.size and top.op[j] == OP_MESSAGE_INDEX:
@@ -630,26 +704,32 @@ class _Chunks:
         if not self.pending:
             return
         pending, self.pending, self.bytes = self.pending, [], 0
-        joined = pending[0][2] if len(pending) == 1 else b"".join(p[2] for p in pending)
+        joined = pending[0].data if len(pending) == 1 else b"".join(p.data for p in pending)
         buf = np.frombuffer(joined, dtype=np.uint8)
-        starts = np.cumsum([0] + [len(p[2]) for p in pending[:-1]])
-        limits = np.array([p[3] for p in pending])
-        w = self._walk(pending, buf, starts, int(limits.sum()))
+        ks = np.concatenate([p.ks for p in pending])
+        sizes = np.concatenate([p.sizes for p in pending])
+        limits = np.concatenate([p.limits for p in pending])
+        starts = np.concatenate([[0], np.cumsum(sizes[:-1])]).astype(np.int64)
+        w = self._walk(ks, buf, starts, int(limits.sum()))
         per = np.bincount(np.searchsorted(starts, w.pos, side="right") - 1,
-                          minlength=len(pending))
+                          minlength=ks.size)
         at = np.minimum(np.searchsorted(w.pos, starts), max(w.pos.size - 1, 0))
         aligned = w.pos.size > 0 and bool(np.all(w.pos[at] == starts))
         if w.error or not aligned or np.any(per > limits):
-            if len(pending) == 1:
-                head = pending[0][0] or self._head(pending[0][1])
-                reason = (_too_many(head, int(limits[0])) if per[0] > limits[0] else
+            if ks.size == 1:
+                k = int(ks[0])
+                head = pending[0].head or self._head(k)
+                reason = (too_many_records(head, int(limits[0])) if per[0] > limits[0] else
                           f"its records do not fill it ({w.error or 'misaligned'})")
                 self.report.chunks_read -= 1
-                self.refuse(pending[0][1], head, reason)
+                self.refuse(None if k < 0 else k, head, reason)
                 return
             for p in pending:  # find the bad one(s)
-                self.pending = [p]
-                self.flush()
+                ends = np.cumsum(p.sizes).tolist()
+                for j, (lo, hi) in enumerate(zip([0, *ends[:-1]], ends, strict=True)):
+                    self.pending = [p if p.ks.size == 1 else _Part(
+                        p.data[lo:hi], p.ks[j:j + 1], p.sizes[j:j + 1], p.limits[j:j + 1])]
+                    self.flush()
             return
         mv = memoryview(buf)
         for j in np.flatnonzero((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)).tolist():
@@ -659,76 +739,6 @@ class _Chunks:
                 self.report.notes.append(f"record in a chunk unreadable ({exc})")
         m = w.op == OP_MESSAGE
         _emit(buf, w.pos[m], w.length[m], self.st, self.report, self.consume)
-
-
-def _stream_chunk(head: ChunkHeader, data: memoryview, st: _State) -> bytes:
-    """A large chunk decompressed piece by piece; only its schema, channel and wanted (or
-    not yet defined) message records are kept. Returns them joined (a valid record
-    sequence); the CRC covers every decompressed byte."""
-    crc, carry, skip, nrec = 0, b"", 0, 0
-    limit = record_limit(head)
-    kept: list[bytes] = []
-    for piece in chunk_pieces(head, data):
-        crc = zlib.crc32(piece, crc)
-        if skip:
-            drop = min(skip, len(piece))
-            piece, skip = piece[drop:], skip - drop
-        if not piece:
-            continue
-        joined = carry + piece if carry else piece
-        arr = np.frombuffer(joined, dtype=np.uint8)
-        w = walk_records(arr, 0, arr.size, limit=limit - nrec)
-        nrec += w.pos.size
-        if nrec > limit:
-            raise RecordError(_too_many(head, limit))
-        kept.append(_kept_records(arr, w, st))
-        carry, skip = _carry(joined, w.stop, st)
-    if carry or skip:
-        raise RecordError("its records do not fill it (the last one is cut)")
-    if head.crc != 0 and crc != head.crc:
-        raise RecordError(f"CRC mismatch (stored {head.crc:#010x}, computed {crc:#010x})")
-    return b"".join(kept)
-
-
-def _kept_records(arr: np.ndarray, w, st: _State) -> bytes:  # noqa: ANN001
-    """Schema and channel records (parsed on the way) and the messages not known to be
-    unwanted, as one byte string."""
-    mv = memoryview(arr)
-    for j in np.flatnonzero((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)).tolist():
-        with contextlib.suppress(RecordError):
-            st.record(mv, int(w.op[j]), int(w.pos[j]), int(w.length[j]))
-    msg = (w.op == OP_MESSAGE) & (w.length >= 2)
-    cid = np.where(msg, gather(arr, np.where(msg, w.pos + 9, 0), "<u2"), 0)
-    unwanted = msg & id_table(st.channels)[cid] & ~id_table(st.wanted)[cid]
-    keep = np.flatnonzero(((w.op == OP_SCHEMA) | (w.op == OP_CHANNEL)
-                           | (w.op == OP_MESSAGE)) & ~unwanted)
-    if not keep.size:
-        return b""
-    cut = np.flatnonzero(np.diff(keep) != 1)  # runs of consecutive kept records
-    first = np.concatenate([keep[:1], keep[cut + 1]])
-    last = np.concatenate([keep[cut], keep[-1:]])
-    ends = w.pos[last] + 9 + w.length[last]
-    return b"".join(mv[a:b] for a, b in zip(w.pos[first].tolist(), ends.tolist(),
-                                            strict=True))
-
-
-def _too_many(head: ChunkHeader, limit: int) -> str:
-    if limit < MAX_CHUNK_RECORDS:
-        return (f"more than {limit} records from {head.data_length} compressed bytes (over "
-                f"{MAX_RECORDS_PER_BYTE} a byte: a zip bomb, not a log)")
-    return f"more than {limit} records"
-
-
-def _carry(joined: bytes, stop: int, st: _State) -> tuple[bytes, int]:
-    """What to keep of a record cut by the piece end: its bytes (wanted or unknown), or
-    the count of bytes still to skip (an unwanted message)."""
-    rest = len(joined) - stop
-    if rest >= 11:
-        op, ln = struct.unpack_from("<BQ", joined, stop)
-        (cid,) = struct.unpack_from("<H", joined, stop + 9)
-        if op == OP_MESSAGE and cid in st.channels and cid not in st.wanted:
-            return b"", 9 + ln - rest
-    return joined[stop:], 0
 
 
 def example_chunks(name: str, buf: np.ndarray, offsets: set[int], info: dict,

@@ -21,6 +21,7 @@ from cubli_sysid.io.channels import LOG_TIME, Channel, ChannelMap
 from cubli_sysid.io.mcap_common import RawSignal
 from cubli_sysid.io.mcap_decode import BlockDecoder, NotFast
 from cubli_sysid.io.mcap_scan import FileReport, HeaderCut, mapped, scan_file
+from cubli_sysid.io.mcap_summary import summary_info
 from cubli_sysid.io.rosbag2 import LogFile, log_files
 
 
@@ -39,6 +40,17 @@ def _size(p: Path) -> int:
         return 0
 
 
+def _json_expected(buf: np.ndarray, by_topic: dict[str, list[Channel]]) -> int:
+    """JSON messages of the wanted topics: the summary's statistics, or for a file without
+    them a bound from its size (a message record takes at least 32 bytes)."""
+    info = summary_info(buf, chunks=False)
+    if info is None or info.get("counts") is None:
+        return int(buf.size) // 32
+    return sum(int(n) for cid, n in info["counts"].items()
+               if (ch := info["channels"].get(cid)) is not None and ch.topic in by_topic
+               and ch.message_encoding == "json")
+
+
 def read_file_signals(f: LogFile, by_topic: dict[str, list[Channel]], salvage: bool,
                       mode: str) -> tuple[FileReport, BlockDecoder | None]:
     """Scan and decode one file. Returns its report and decoder (None if the file was the
@@ -50,6 +62,7 @@ def read_file_signals(f: LogFile, by_topic: dict[str, list[Channel]], salvage: b
             raise HeaderCut(f"{f.name}: listed in the bag's metadata.yaml but missing")
         with mapped(f.path, f.file_compression) as buf:
             report.size = int(buf.size) if f.file_compression else report.size
+            dec.json_expected = _json_expected(buf, by_topic)
             scan_file(f.name, buf, lambda ch: ch.topic in by_topic, salvage, report, dec,
                       dec.reset)
     except HeaderCut as exc:
@@ -130,8 +143,11 @@ def read_mcap_signals(paths: Sequence[str | Path], chmap: ChannelMap, salvage: b
         t = _joined([p[0] for p in parts]) if parts else np.empty(0, np.int64)
         v = _joined([p[1] for p in parts]) if parts else np.empty(0)
         fdt = np.int16 if len(files) < 2**15 else np.int32
-        fidx = np.concatenate([np.full(p[0].size, p[2], dtype=fdt) for p in parts]) \
-            if parts else np.empty(0, fdt)
+        if len({p[2] for p in parts}) == 1:  # one file: a read-only view, no array
+            fidx = np.broadcast_to(np.array(parts[0][2], fdt), t.shape)
+        else:
+            fidx = np.concatenate([np.full(p[0].size, p[2], dtype=fdt) for p in parts]) \
+                if parts else np.empty(0, fdt)
         del parts
         if c.scale != 1.0:  # (x * 1.0 is x, bit for bit: no copy for the usual scale)
             v = v * c.scale

@@ -25,7 +25,8 @@ from cubli_sysid.io.mcap_records import (
     ChannelRecord,
     RecordError,
     Walk,
-    gather,
+    byte_column,
+    byte_rows,
     parse_channel,
     parse_schema,
     walk_indexed,
@@ -88,16 +89,23 @@ def _chunk_indexes(buf: np.ndarray, w) -> tuple[Mapping, np.ndarray] | None:  # 
     pos, ln = w.pos[sel], w.length[sel]
     if np.any(ln < 36):
         return None
-    off = gather(buf, pos + 9 + 16, "<u8").astype(np.int64)
-    mlen = gather(buf, pos + 9 + 32, "<u4").astype(np.int64)
+    rows = byte_rows(buf, pos + 9 + 16, 20)  # chunk offset, length, index map length
+    off = byte_column(rows, 0, "<u8").astype(np.int64)
+    mlen = byte_column(rows, 16, "<u4").astype(np.int64)
     if np.any(mlen % 10) or np.any(36 + mlen > ln):
         return None
     cnt = mlen // 10
     first = np.repeat(np.cumsum(cnt) - cnt, cnt)
     at = np.repeat(pos + 9 + 36, cnt) + 10 * (np.arange(int(cnt.sum())) - first)
-    cids = gather(buf, at, "<u2")
-    mis = gather(buf, at + 2, "<u8")
-    listed = np.concatenate([off, np.minimum(mis, np.uint64(1 << 62)).astype(np.int64)])
+    entries = byte_rows(buf, at, 10)  # channel id, message index offset
+    cids = byte_column(entries, 0, "<u2")
+    mis = byte_column(entries, 2, "<u8")
+    listed = np.empty(off.size + mis.size, np.int64)  # each chunk, then its indexes
+    first_mi = np.arange(off.size) + np.cumsum(cnt) - cnt  # where each chunk's run starts
+    is_chunk = np.zeros(listed.size, bool)
+    is_chunk[first_mi] = True
+    listed[is_chunk] = off
+    listed[~is_chunk] = np.minimum(mis, np.uint64(1 << 62)).astype(np.int64)
     return ChunkMap(off, cnt, cids, mis), listed
 
 
@@ -125,6 +133,23 @@ class ChunkMap(Mapping):
 
     def __bool__(self) -> bool:
         return self._parts[0].size > 0
+
+    def skippable(self, offsets: np.ndarray, wanted: np.ndarray, known: np.ndarray
+                  ) -> np.ndarray:
+        """True for each chunk offset of ``offsets`` that the index lists with channels all
+        ``known`` and none ``wanted`` (lookup tables over channel ids, as
+        :func:`cubli_sysid.io.mcap_records.id_table` makes them); all False if the index
+        lists a chunk twice."""
+        off, cnt, cids, _mis = self._parts
+        offsets = np.asarray(offsets, np.int64)
+        order = np.argsort(off, kind="stable")
+        so = off[order]
+        if not so.size or np.any(so[1:] == so[:-1]):
+            return np.zeros(offsets.size, bool)
+        hit = np.bincount(np.repeat(np.arange(off.size), cnt)[wanted[cids] | ~known[cids]],
+                          minlength=off.size) > 0  # a wanted or not yet defined channel
+        j = np.minimum(np.searchsorted(so, offsets), so.size - 1)
+        return (so[j] == offsets) & ~hit[order[j]]
 
     def __getitem__(self, key: int) -> dict[int, int]:
         return self._d()[key]
@@ -157,9 +182,28 @@ def summary_index(info: dict | None, want: Callable[[ChannelRecord], bool]) -> d
     if info is None or info["crc"] != "ok" or not info["channels"] or not info["chunks"] \
             or all(want(ch) for ch in info["channels"].values()):
         return None
-    return {"chunks": {o: set(m) for o, m in info["chunks"].items()},
+    return {"chunks": _ChunkSets(info["chunks"]), "map": info["chunks"],
             "counts": info["counts"], "schemas": info["schemas"],
             "channels": info["channels"]}
+
+
+class _ChunkSets(Mapping):
+    """Chunk offset -> set of channel ids, from a :class:`ChunkMap` (built on first use)."""
+
+    def __init__(self, chunks: Mapping) -> None:
+        self._chunks = chunks
+
+    def __getitem__(self, key: int) -> set[int]:
+        return set(self._chunks[key])
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._chunks
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._chunks)
+
+    def __len__(self) -> int:
+        return len(self._chunks)
 
 
 def _u16_map(mv: memoryview, at: int, end: int) -> list[tuple[int, int]]:

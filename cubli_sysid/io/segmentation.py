@@ -66,21 +66,33 @@ def fft_length(n: int) -> int:
     return best
 
 
-def correlate_valid(x: np.ndarray, tmpl: np.ndarray) -> np.ndarray:
+def correlate_valid(x: np.ndarray, tmpl: np.ndarray, memo: dict | None = None
+                    ) -> np.ndarray:
     """``c[k] = sum_j x[k + j] tmpl[j]`` for ``k = 0 .. x.size - tmpl.size`` (the "valid"
     cross-correlation, as ``numpy.correlate(x, tmpl, "valid")``), by FFT: one circular
     correlation of a fast length ``>= x.size``, whose first ``x.size - tmpl.size + 1``
-    values never wrap around."""
+    values never wrap around. ``memo`` (a dict kept by the caller for one ``x``) keeps the
+    FFT of ``x`` for the next template."""
     n = fft_length(x.size)
-    c = np.fft.irfft(np.fft.rfft(x, n) * np.conj(np.fft.rfft(tmpl, n)), n)
+    memo = {} if memo is None else memo
+    if "X" not in memo:
+        memo["X"] = np.fft.rfft(x, n)
+    # (an explicit product into a new array: ``X * conj(...)`` could be evaluated in place
+    # in the conjugate's buffer, by a loop that rounds differently)
+    c = np.fft.irfft(np.multiply(memo["X"], np.conj(np.fft.rfft(tmpl, n))), n)
     return c[:x.size - tmpl.size + 1]
 
 
-def _ncc(x: np.ndarray, tmpl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised cross-correlation and least-squares gain of ``tmpl`` at every offset."""
+def _ncc(x: np.ndarray, tmpl: np.ndarray, memo: dict | None = None
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised cross-correlation and least-squares gain of ``tmpl`` at every offset;
+    ``memo`` (a dict per ``x``) keeps what depends on ``x`` alone for the next template."""
     L = tmpl.size
-    c = correlate_valid(x, tmpl)
-    cs = np.concatenate([[0.0], np.cumsum(x * x)])
+    memo = {} if memo is None else memo
+    c = correlate_valid(x, tmpl, memo)
+    if "cs" not in memo:
+        memo["cs"] = np.concatenate([[0.0], np.cumsum(x * x)])
+    cs = memo["cs"]
     e_win = cs[L:] - cs[:-L]
     e_t = float(tmpl @ tmpl)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -190,6 +202,7 @@ def find_realizations(
     R = design.realizations
     out: list[Match] = []
     L = design.samples_per_realization
+    memos: list[dict] = [{} for _ in segments]  # each log's FFT, for every realization
     for i in range(R):
         tmpl = design.r_full(i)
         best: tuple[float, int, int, float] | None = None
@@ -198,7 +211,7 @@ def find_realizations(
             x = seg.signals[reference]
             if x.size < tmpl.size:
                 continue
-            ncc, gain = _ncc(x, tmpl)
+            ncc, gain = _ncc(x, tmpl, memos[si])
             nccs[si] = ncc
             k = int(np.argmax(ncc))
             # a later segment must match better beyond rounding (ties: the earlier one)

@@ -43,29 +43,37 @@ class OptimizedDesignFiles:
     prior_source: str
 
 
-def _read_prior(prior: str | os.PathLike[str] | None) -> tuple[object, tuple[str, ...], dict]:
-    """The prior plant, the free set it suggests (a fit's free parameters; else the model's
-    default) and its record for the design file."""
+def _read_prior(prior: str | os.PathLike[str] | None,
+                model=EDGE_MODEL) -> tuple[object, tuple[str, ...], dict]:  # noqa: ANN001
+    """The prior plant of ``model``, the free set it suggests (a fit's free parameters;
+    else the model's default) and its record for the design file."""
     if prior is None:
-        return EDGE_MODEL.nominal, EDGE_MODEL.default_free, {"optimized_prior": "nominal"}
+        return model.nominal, model.default_free, {"optimized_prior": "nominal"}
     p = check_input_file(prior, "--prior")
     record = {"optimized_prior": p.name, "optimized_prior_sha256": sha256_file(p)}
+    what = "edge experiments (--inputs 1)" if model.name == "edge" else \
+        "corner experiments (--inputs 3)"
     if p.suffix.lower() == ".json":
         from cubli_sysid.fit.estimator import params_from_fit
         from cubli_sysid.io.fit_json import read_fit_json
 
         doc = read_fit_json(p)
-        if doc.get("model_name", "edge") != EDGE_MODEL.name:
-            raise CubliError(f"--prior: {p.name} is a fit of the {doc['model_name']} model; "
-                             "--optimize designs edge experiments")
+        if doc.get("model_name", "edge") != model.name:
+            raise CubliError(f"--prior: {p.name} is a fit of the "
+                             f"{doc.get('model_name', 'edge')} model; this --optimize "
+                             f"designs {what}")
         free = tuple(n for n, v in doc["parameters"].items() if v.get("free"))
-        return params_from_fit(doc), free or EDGE_MODEL.default_free, record
+        return params_from_fit(doc), free or model.default_free, record
     if p.suffix.lower() != ".toml":
         raise CubliError(f"--prior: {p.name} is neither a parameter file (.toml) nor a fit "
                          "(.json)")
-    from cubli_sysid.io.params import read_params
+    if model.name == "edge":
+        from cubli_sysid.io.params import read_params
 
-    return read_params(p), EDGE_MODEL.default_free, record
+        return read_params(p), model.default_free, record
+    from cubli_sysid.io.params import read_params3d
+
+    return read_params3d(p), model.default_free, record
 
 
 def _read_noise(noise_frf: str | os.PathLike[str] | None, fs: float):
@@ -87,17 +95,38 @@ def _read_noise(noise_frf: str | os.PathLike[str] | None, fs: float):
                                           "optimized_noise_frf_sha256": sha256_file(p)}
 
 
-def _check_free(free: Sequence[str]) -> tuple[str, ...]:
+def _check_free(free: Sequence[str], model=EDGE_MODEL) -> tuple[str, ...]:  # noqa: ANN001
     free = tuple(free)
     if not free:
         raise CubliError("--free: no parameter given")
     for n in free:
-        if n not in EDGE_MODEL.fit_parameters:
+        if n not in model.fit_parameters:
             raise CubliError(f"--free: unknown parameter {n!r}; known: "
-                             f"{', '.join(EDGE_MODEL.fit_parameters)}")
+                             f"{', '.join(model.fit_parameters)}")
     if len(set(free)) != len(free):
         raise CubliError("--free: parameter listed twice")
     return free
+
+
+def _check_command(output, export, force, criterion, targets, files, options,
+                   exports) -> tuple:  # noqa: ANN001
+    """The criterion, the design path, the options (seed checked) and the input files of
+    ``design --optimize``, after checking every output (``exports(out)``: the export
+    paths of the design path ``out``)."""
+    if criterion is not None and targets:
+        raise CubliError("give --criterion or --target, not both (--target minimises the "
+                         "std of the named parameters)")
+    crit = "targets" if targets else (criterion or "D")
+    if crit not in ("D", "A", "targets"):
+        raise CubliError(f"--criterion must be D or A, got {criterion!r}")
+    out = require_suffix(output, DESIGN_SUFFIXES, "a design file")
+    if options.get("seed") is not None:
+        options = {**options, "seed": check_seed(options["seed"])}
+    inputs = [p for p in files if p is not None]
+    check_output_path(out, force=force, inputs=inputs)
+    for ps in exports(out).values():
+        check_output_path(ps[0], force=force, inputs=inputs)
+    return crit, out, options, inputs
 
 
 def make_optimized_design_files(
@@ -145,19 +174,9 @@ def make_optimized_design_files(
     CubliError
         A bad option, input or output; nothing is written then.
     """
-    if criterion is not None and targets:
-        raise CubliError("give --criterion or --target, not both (--target minimises the "
-                         "std of the named parameters)")
-    crit = "targets" if targets else (criterion or "D")
-    if crit not in ("D", "A", "targets"):
-        raise CubliError(f"--criterion must be D or A, got {criterion!r}")
-    out = require_suffix(output, DESIGN_SUFFIXES, "a design file")
-    if options.get("seed") is not None:
-        options = {**options, "seed": check_seed(options["seed"])}
-    inputs = [p for p in (prior, noise_frf) if p is not None]
-    check_output_path(out, force=force, inputs=inputs)
-    for ps in export_paths(out, export, 1).values():
-        check_output_path(ps[0], force=force, inputs=inputs)
+    crit, out, options, inputs = _check_command(output, export, force, criterion, targets,
+                                                (prior, noise_frf), options,
+                                                lambda o: export_paths(o, export, 1))
     params, free_default, record = _read_prior(prior)
     names = _check_free(free if free else free_default)
     noise, noise_record = _read_noise(noise_frf, float(options.get("fs", 50.0)))
@@ -166,3 +185,88 @@ def make_optimized_design_files(
     files = write_design_files(out, opt.design, export, force, inputs=inputs)
     return OptimizedDesignFiles(opt.design, summarize_design(opt.design), files, opt, params,
                                 record["optimized_prior"])
+
+
+def _read_noise3d(noise_frf: str | os.PathLike[str] | None, fs: float):
+    """The equation-error level of a corner ``--noise-frf`` and its record (required: the
+    closed form of the simulator's noise misses the low lines' measured noise)."""
+    from cubli_sysid.corner.plant import CORNER_MODEL
+    from cubli_sysid.fit.design_optimal3d import noise_from_frf3d
+    from cubli_sysid.io.frf_file import read_frf
+
+    if noise_frf is None:
+        raise CubliError("--optimize --inputs 3 needs --noise-frf: a corner FRF file "
+                         "(estimate of a flat corner experiment) sets the noise level")
+    p = check_input_file(noise_frf, "--noise-frf")
+    frf = read_frf(p)
+    if abs(frf.fs - float(fs)) > 1e-9 * float(fs):
+        raise CubliError(f"--noise-frf: {p.name} was measured at fs = {frf.fs:g} Hz, the design "
+                         f"has --fs {fs:g} Hz")
+    if frf.nu != len(CORNER_MODEL.inputs):
+        raise CubliError(f"--noise-frf: {p.name} is an FRF of {frf.nu} input(s); --inputs 3 "
+                         "needs a corner FRF (inputs u1, u2, u3)")
+    outputs = [o for o in frf.outputs if o in CORNER_MODEL.outputs]
+    if not outputs:
+        raise CubliError(f"--noise-frf: {p.name} has none of the outputs "
+                         f"{', '.join(CORNER_MODEL.outputs)}")
+    return noise_from_frf3d(frf, outputs), {"optimized_noise_frf": p.name,
+                                            "optimized_noise_frf_sha256": sha256_file(p)}
+
+
+def make_optimized_design3d_files(
+    output: str | os.PathLike[str],
+    export: Sequence[str] = (),
+    force: bool = False,
+    criterion: str | None = None,
+    targets: Sequence[str] = (),
+    prior: str | os.PathLike[str] | None = None,
+    noise_frf: str | os.PathLike[str] | None = None,
+    free: Sequence[str] | None = None,
+    **options: object,
+) -> OptimizedDesignFiles:
+    """Optimize the per-wheel amplitude spectra of a corner design and write it
+    (``design --optimize --inputs 3``, a ``/design3d`` file).
+
+    Parameters
+    ----------
+    output, export, force, criterion, targets
+        As :func:`make_optimized_design_files`.
+    prior : path-like, optional
+        3D parameter TOML or corner fit JSON of the prior plant (default nominal).
+    noise_frf : path-like
+        A previous corner FRF file (required): its spectra noise covariances set the
+        equation-error level per line.
+    free : sequence of str, optional
+        Free parameters (default: those of the prior fit, else the corner model's default).
+    **options
+        Keyword arguments of :func:`cubli_sysid.excitation.orthogonal.design_orthogonal`
+        but ``inputs`` (the lines, R, P, phases, ``rms`` per wheel, ``max_current``,
+        ``seed``).
+
+    Returns
+    -------
+    OptimizedDesignFiles
+        ``optimal`` is an :class:`~cubli_sysid.fit.design_optimal3d.OptimalDesign3D`.
+
+    Raises
+    ------
+    CubliError
+        A bad option, input or output; nothing is written then.
+    """
+    from cubli_sysid.corner.plant import CORNER_MODEL
+    from cubli_sysid.excitation.orthogonal import summarize_orthogonal
+    from cubli_sysid.fit.design_optimal3d import optimal_design3d
+    from cubli_sysid.io.export import export_paths_orthogonal, write_orthogonal_design_files
+
+    crit, out, options, inputs = _check_command(output, export, force, criterion, targets,
+                                                (prior, noise_frf), options,
+                                                lambda o: export_paths_orthogonal(
+                                                    o, export, 1, 1))
+    params, free_default, record = _read_prior(prior, CORNER_MODEL)
+    names = _check_free(free if free else free_default, CORNER_MODEL)
+    noise, noise_record = _read_noise3d(noise_frf, float(options.get("fs", 50.0)))
+    opt = optimal_design3d(CORNER_MODEL, params, names, noise, crit, tuple(targets),
+                           record={**record, **noise_record}, **options)
+    files = write_orthogonal_design_files(out, opt.design, export, force, inputs=inputs)
+    return OptimizedDesignFiles(opt.design, summarize_orthogonal(opt.design), files, opt,
+                                params, record["optimized_prior"])

@@ -124,7 +124,7 @@ def _estimate(plist: list[Path], design, channels, input: str, outs: tuple[str, 
                 if transient == "lpm":
                     frf = frf_from_lpm(Z, dsg, outs, input=input, quality=quality)
                 else:
-                    frf = frf_from_spectra(np.stack(Z), dsg.fs, dsg.samples_per_period,
+                    frf = frf_from_spectra(Z, dsg.fs, dsg.samples_per_period,
                                            dsg.lines, outs, input=input, quality=quality)
                     frf = with_transient_check(frf, dsg, check, sigs)
                 frf = _with_detection(frf, dsg, Xd, sigs)

@@ -19,6 +19,7 @@ import contextlib
 import dataclasses
 import math
 import os
+import re
 import signal
 import time
 import warnings
@@ -128,13 +129,28 @@ def _names(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def fit_kwargs(options: Mapping[str, str]) -> dict[str, Any]:
-    """The :func:`fit_frf` keyword arguments of ``--fit-option`` values (as ``fit``)."""
+def _name_list(text: str, what: str, noun: str, known: Sequence[str]) -> list[str]:
+    """The comma-separated names of option ``what``: at least one, none twice (``known``:
+    the choices, for the message)."""
+    names = _names(text)
+    if not names:
+        raise CubliError(f"{what}: no {noun} given; a comma-separated list of "
+                         f"{', '.join(known)}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise CubliError(f"{what}: {', '.join(twice)} listed twice")
+    return names
+
+
+def fit_kwargs(options: Mapping[str, str], model: PlantModel) -> dict[str, Any]:
+    """The :func:`fit_frf` keyword arguments of ``--fit-option`` values (as ``fit``) for
+    ``model``."""
     kw: dict[str, Any] = {}
     for key, value in options.items():
         what = f"--fit-option {key}"
         if key in ("free", "outputs"):
-            kw[key] = _names(value)
+            kw[key] = _name_list(value, what, "parameter" if key == "free" else "output",
+                                 model.fit_parameters if key == "free" else model.outputs)
         elif key == "fix":
             fixed = {}
             for part in _names(value):
@@ -421,14 +437,15 @@ def prepare_study(
 
         design = CornerDesign.of(design)
         settings = corner_settings(sopts)
-    kw = fit_kwargs(fopts)
+    kw = fit_kwargs(fopts, model)
     transient = eopts.get("transient", "lpm")
     if transient not in TRANSIENT:
         raise CubliError(f"--estimate-option transient: choose {', '.join(TRANSIENT)}")
-    outputs = tuple(_names(eopts["outputs"])) if "outputs" in eopts else \
-        (OUTPUTS_DEFAULT if kind == "edge" else tuple(model.outputs))
+    outputs = (tuple(_name_list(eopts["outputs"], "--estimate-option outputs", "output",
+                                model.outputs)) if "outputs" in eopts else
+               (OUTPUTS_DEFAULT if kind == "edge" else tuple(model.outputs)))
     bad = [o for o in outputs if o not in model.outputs]
-    if bad or not outputs:
+    if bad:
         raise CubliError(f"--estimate-option outputs: unknown output(s) {', '.join(bad)}; "
                          f"known: {', '.join(model.outputs)}")
     fitted = tuple(kw.get("outputs") or [o for o in outputs if o in model.outputs])
@@ -438,8 +455,15 @@ def prepare_study(
                          f"(estimate outputs: {', '.join(outputs)})")
     for name, value in (kw.get("fixed") or {}).items() if kind == "edge" else ():
         check_plausible_value(name, float(value), "--fit-option fix")
-    free = resolve_free(kw.get("free"), kw.get("fixed"), kw.get("delay", False), model)
-    start = model.with_values(nominal, kw["fixed"]) if kw.get("fixed") else nominal
+    try:
+        free = resolve_free(kw.get("free"), kw.get("fixed"), kw.get("delay", False), model)
+    except CubliError as exc:  # the fit command's flags, named as this command's options
+        raise CubliError(re.sub(r"--(free|fix|delay)\b", r"--fit-option \1", str(exc))) \
+            from None
+    try:
+        start = model.with_values(nominal, kw["fixed"]) if kw.get("fixed") else nominal
+    except CubliError as exc:
+        raise CubliError(f"--fit-option fix: {exc}") from None
     spec = StudySpec(kind, design, plant, ctrl, settings, prior, seed, transient, outputs,
                      kw, start, tuple(free), fitted, layout)
     study_settings = {

@@ -1,0 +1,265 @@
+"""Small MCAP chunks read in batches (issue 14 items 5, 6): same values, every CRC enforced.
+
+Runs of small chunks of one compression are decompressed and CRC-checked a batch at a
+time (``mcap_records.decompress_batch``); these tests check that the batch path is the one
+taken, that it gives the official decoder's values for zstd, lz4 and uncompressed chunks,
+that a damaged small chunk of each compression is refused by its offset (or dropped and
+reported with ``salvage``), and the batch and row-gather helpers against plain
+per-item references.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import lz4.block
+import lz4.frame
+import numpy as np
+import pytest
+import zstandard
+from mcap_make import COMPRESSION, MAP, official, same_as_official, write_variant
+from test_ingest_damage import chunk_data_range, chunk_offsets
+
+from cubli_sysid.errors import CubliError, CubliWarning
+from cubli_sysid.io import mcap_records, mcap_scan
+from cubli_sysid.io.mcap_signals import read_mcap_signals
+
+
+@pytest.fixture
+def batches(monkeypatch):
+    """Counts of the batches ``decompress_batch`` accepted and refused."""
+    seen = {"ok": 0, "failed": 0}
+    real = mcap_scan.decompress_batch
+
+    def spy(*args):
+        out = real(*args)
+        seen["ok" if out is not None else "failed"] += 1
+        return out
+
+    monkeypatch.setattr(mcap_scan, "decompress_batch", spy)
+    return seen
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_small_chunks_read_in_batches_equal_official(tmp_path, compression, batches):
+    p = write_variant(tmp_path / "v.mcap", n=60, chunk_size=256,
+                      compression=COMPRESSION[compression])
+    nchunks = len(chunk_offsets(p.read_bytes()))
+    assert nchunks > 50
+    got = read_mcap_signals([p], MAP)
+    same_as_official(got.signals, official(p))
+    rep = got.reports[0]
+    assert rep.reader == "fast" and rep.chunks_read == nchunks == rep.crc_checked
+    assert batches["ok"] >= 1 and batches["failed"] == 0
+
+
+def _flip_in_chunk(path, k: int, out):  # noqa: ANN001, ANN202
+    """A copy of ``path`` with a bit flipped mid-way in the data of its chunk ``k``; returns
+    the copy and the chunk's offset."""
+    data = bytearray(path.read_bytes())
+    off = chunk_offsets(bytes(data))[k]
+    a, b = chunk_data_range(bytes(data), off)
+    data[(a + b) // 2] ^= 0x10
+    out.write_bytes(bytes(data))
+    return out, off
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_damaged_small_chunk_refused_by_offset_or_dropped(tmp_path, compression, batches):
+    p = write_variant(tmp_path / "v.mcap", n=60, chunk_size=256,
+                      compression=COMPRESSION[compression])
+    bad, off = _flip_in_chunk(p, 20, tmp_path / "bad.mcap")
+    with pytest.raises(CubliError) as info:
+        read_mcap_signals([bad], MAP)
+    msg = str(info.value)
+    assert f"chunk at byte {off} " in msg and "--salvage" in msg, msg
+    assert batches["failed"] >= 1  # the batch holding it failed and went chunk by chunk
+    with pytest.warns(CubliWarning, match=f"chunk at byte {off} .*dropped"):
+        got = read_mcap_signals([bad], MAP, salvage=True)
+    rep = got.reports[0].as_dict()
+    assert [c["offset"] for c in rep["chunks_refused"]] == [off]
+    refused = rep["chunks_refused"][0]
+    assert refused["topics"] and all(t in msg for t in refused["topics"]), (refused, msg)
+    if compression == "none":
+        assert "CRC mismatch" in refused["reason"]
+    ref = official(p)
+    lost = 0
+    for s, (t, v) in ref.items():  # every other chunk's values are all there, unchanged
+        keep = np.isin(t, got.signals[s].t_ns)
+        assert np.array_equal(got.signals[s].values, v[keep]), s
+        lost += int(np.count_nonzero(~keep)) if s != "w" else 0  # (w: u's messages)
+    assert 0 < lost <= refused["messages"]
+
+
+def _chunks(rng, n: int) -> list[bytes]:
+    """Chunk contents of 40 to 700 bytes that lz4 compresses (repeats of a short piece)."""
+    out = []
+    for _ in range(n):
+        piece = rng.integers(0, 256, int(rng.integers(4, 12)), dtype=np.uint8).tobytes()
+        out.append((piece * 100)[:int(rng.integers(40, 700))])
+    return out
+
+
+@pytest.mark.parametrize("comp", [0, 1, 2])
+def test_decompress_batch_checks_every_size_and_crc(comp):
+    rng = np.random.default_rng(comp)
+    raw = _chunks(rng, 300)
+    pack = {0: bytes, 1: zstandard.ZstdCompressor().compress, 2: lz4.frame.compress}[comp]
+    frames = [pack(c) for c in raw]
+    src = b"\x99" * 5 + b"".join(frames) + b"\x77" * 3
+    length = np.array([len(f) for f in frames])
+    start = 5 + np.concatenate([[0], np.cumsum(length)[:-1]])
+    usize = np.array([len(c) for c in raw])
+    crc = np.array([zlib.crc32(c) for c in raw])
+    crc[::7] = 0  # chunks without a CRC of their own
+    mv = memoryview(src)
+    if comp == 2:  # the frames' single blocks
+        ok, start, length = mcap_records.lz4_blocks(np.frombuffer(src, np.uint8), start,
+                                                    length, usize)
+        assert ok.all()
+    assert mcap_records.decompress_batch(mv, comp, start, length, usize, crc) == b"".join(raw)
+    bad_crc = crc.copy()
+    bad_crc[100] = zlib.crc32(raw[100]) ^ 1
+    assert mcap_records.decompress_batch(mv, comp, start, length, usize, bad_crc) is None
+    for k in (0, 150, 299):  # a size one byte off either way
+        for d in (-1, 1):
+            us = usize.copy()
+            us[k] += d
+            assert mcap_records.decompress_batch(mv, comp, start, length, us, crc) is None
+    if comp:
+        broken = bytearray(src)
+        broken[int(start[50]) + 1] ^= 0xFF  # early in the frame (zstd) or block (lz4)
+        assert mcap_records.decompress_batch(memoryview(bytes(broken)), comp, start, length,
+                                             usize, crc) is None
+
+
+def test_lz4_frames_batched_only_as_the_frame_decoder_reads_them():
+    rng = np.random.default_rng(3)
+    raw = rng.integers(0, 4, 900, dtype=np.uint8).tobytes()
+
+    def blocks(frame: bytes, size: int = len(raw)) -> bool:
+        ok, a, n = mcap_records.lz4_blocks(np.frombuffer(frame, np.uint8), np.array([0]),
+                                           np.array([len(frame)]), np.array([size]))
+        if ok[0]:  # the block alone decompresses to the frame's content
+            assert lz4.block.decompress(frame[a[0]:a[0] + n[0]], size) == raw
+        return bool(ok[0])
+
+    assert blocks(lz4.frame.compress(raw))
+    assert blocks(lz4.frame.compress(raw, block_linked=False))
+    assert not blocks(lz4.frame.compress(raw), len(raw) + 1)  # another size stated
+    for opts in ({"store_size": False}, {"content_checksum": True}, {"block_checksum": True}):
+        assert not blocks(lz4.frame.compress(raw, **opts)), opts  # the frame decoder's
+    f = bytearray(lz4.frame.compress(raw))
+    for at in (4, 5, 14, len(f) - 1):  # FLG, BD, header checksum, end mark
+        g = bytearray(f)
+        g[at] ^= 0x01
+        assert not blocks(bytes(g)), at
+    assert not blocks(bytes(f) + b"\0")  # data after the frame
+    big = rng.integers(0, 256, 200_000, dtype=np.uint8).tobytes()
+    assert not mcap_records.lz4_blocks(np.frombuffer(lz4.frame.compress(big), np.uint8),
+                                       np.array([0]), np.array([10**6]), np.array([200_000]))[
+        0][0]  # several blocks
+
+
+def test_byte_rows_and_gather_equal_per_item_reads():
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        n = int(rng.integers(1, 200))
+        buf = rng.integers(0, 256, n, dtype=np.uint8)
+        width = int(rng.integers(1, 60))
+        at = rng.integers(0, n + 5, int(rng.integers(0, 30)))
+        rows = mcap_records.byte_rows(buf, at, width)
+        for r, a in zip(rows, at.tolist(), strict=True):
+            want = np.zeros(width, np.uint8)
+            piece = buf[a:a + width]
+            want[:piece.size] = piece
+            assert np.array_equal(r, want)
+        for dt in ("<u2", ">u4", "<u8", ">f8", "<i4"):
+            size = np.dtype(dt).itemsize
+            if n < size:
+                continue
+            at2 = rng.integers(0, n - size + 1, int(rng.integers(0, 30)))
+            got = mcap_records.gather(buf, at2, dt)
+            want = np.array([np.frombuffer(buf[a:a + size].tobytes(), dt)[0]
+                             for a in at2.tolist()], dt)
+            assert got.tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd"])
+def test_flips_in_small_chunks_never_give_wrong_values(tmp_path, compression):
+    """Random byte flips anywhere in the data of small chunks (frame headers, block sizes,
+    end marks included): the values stay exactly the official ones, or the file is
+    refused by the chunk's offset."""
+    import warnings
+
+    p = write_variant(tmp_path / "v.mcap", n=40, chunk_size=256,
+                      compression=COMPRESSION[compression])
+    data = p.read_bytes()
+    ref = official(p)
+    spans = [chunk_data_range(data, o) for o in chunk_offsets(data)]
+    rng = np.random.default_rng(11)
+    bad = tmp_path / "bad.mcap"
+    refused = 0
+    for k in range(40):
+        a, b = spans[int(rng.integers(0, len(spans)))]
+        at = a + k % 6 if k % 2 else int(rng.integers(a, b))  # frame headers, or anywhere
+        d = bytearray(data)
+        d[at] ^= int(rng.integers(1, 256))
+        bad.write_bytes(bytes(d))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", CubliWarning)
+            got = _read_or_refusal(bad)
+        if isinstance(got, str):
+            assert "chunk at byte" in got and "--salvage" in got, got
+            refused += 1
+        else:
+            same_as_official(got, ref)
+    assert refused >= 30
+
+
+def _read_or_refusal(path):  # noqa: ANN001, ANN202
+    """The signals read from ``path``, or the text of the CubliError refusing it."""
+    try:
+        return read_mcap_signals([path], MAP).signals
+    except CubliError as exc:
+        return str(exc)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_small_chunks_of_unwanted_channels_skipped_by_the_summary(tmp_path, compression):
+    """A map wanting some topics: the chunks the summary shows to hold none of them are not
+    decompressed (found at once), the channels defined in them are still known, and the
+    values are the official decoder's."""
+    from cubli_sysid.io.channels import channel_map_from_mapping
+
+    sub = channel_map_from_mapping({"time": {"stamp": "header.stamp"}, "signals": {
+        "two": {"topic": "/two", "field": "vector.x"},
+        "be": {"topic": "/be", "field": "vector.y"}}})
+    p = write_variant(tmp_path / "v.mcap", n=60, chunk_size=256,
+                      compression=COMPRESSION[compression])
+    got = read_mcap_signals([p], sub)
+    same_as_official(got.signals, official(p, sub))
+    rep = got.reports[0]
+    assert rep.chunks_skipped > 20 and rep.chunks_read + rep.chunks_skipped == len(
+        chunk_offsets(p.read_bytes()))
+    assert {"/wheel", "/imu", "/two", "/be"} <= set(rep.channels)
+
+
+def test_walk_guided_by_any_subset_of_offsets_equals_the_walk(tmp_path):
+    """``walk_indexed`` given some of the record offsets (the rest found in the stretches
+    between them) returns exactly ``walk_records``'s walk, or None."""
+    p = write_variant(tmp_path / "v.mcap", n=40, use_chunking=False)
+    buf = np.frombuffer(p.read_bytes(), np.uint8)
+    ref = mcap_records.walk_records(buf, 8, buf.size - 8)
+    assert not ref.error
+    rng = np.random.default_rng(4)
+    for keep in (1.0, 0.999, 0.99, 0.9, 0.5):
+        for _ in range(5):
+            offs = ref.pos[rng.random(ref.pos.size) < keep]
+            w = mcap_records.walk_indexed(buf, 8, buf.size - 8, rng.permutation(offs),
+                                          1 << 30)
+            if w is None:
+                assert keep < 0.99  # only when too many stretches are missing
+                continue
+            assert np.array_equal(w.pos, ref.pos) and np.array_equal(w.op, ref.op)
+            assert np.array_equal(w.length, ref.length)
