@@ -263,3 +263,74 @@ def test_walk_guided_by_any_subset_of_offsets_equals_the_walk(tmp_path):
                 continue
             assert np.array_equal(w.pos, ref.pos) and np.array_equal(w.op, ref.op)
             assert np.array_equal(w.length, ref.length)
+
+
+@pytest.mark.parametrize("comp", ["zstd", "lz4", "none"])
+def test_empty_last_chunk_is_valid(tmp_path, comp):
+    """A chunk of no bytes (a writer that closes an empty chunk) holds nothing: the file
+    reads as the official decoder reads it, also when that chunk is the last one."""
+    from mcap.writer import CompressionType, Writer
+    from mcap_make import IMU, JS, V3S, messages
+
+    from cubli_sysid.io.mcap_ros2 import MSGDEFS
+
+    path = tmp_path / "e.mcap"
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE}[comp]
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=256, compression=kind)
+        w.start(profile="ros2", library="test")
+        sid = {n: w.register_schema(n, "ros2msg", MSGDEFS[n].encode()) for n in (JS, IMU, V3S)}
+        cids = [w.register_channel(t, "cdr", sid[s]) for t, s in
+                [("/wheel", JS), ("/imu", IMU), ("/two", V3S), ("/two", V3S), ("/be", V3S)]]
+        for seq, (_t, slot, t, data) in enumerate(messages(30)):
+            w.add_message(cids[slot], log_time=t, data=data, publish_time=t, sequence=seq)
+        w._Writer__finalize_chunk()
+        w._Writer__chunk_builder.num_messages = 1  # the writer skips empty chunks: force one
+        w._Writer__finalize_chunk()
+        w.finish()
+    got = read_mcap_signals([path], MAP)
+    same_as_official(got.signals, official(path))
+    assert not got.reports[0].refused
+
+
+def _records(data: bytes) -> list[tuple[int, int, int]]:
+    """(opcode, offset, length) of the top-level records, up to the data end."""
+    import struct
+
+    out, at = [], 8
+    while at + 9 <= len(data):
+        op, ln = struct.unpack_from("<BQ", data, at)
+        out.append((op, at, ln))
+        at += 9 + ln
+        if op == 0x0F:  # data end
+            break
+    return out
+
+
+@pytest.mark.parametrize("what", ["chunk opcode", "message index length"])
+def test_records_lost_without_a_crc_failing_are_caught_by_the_statistics(tmp_path, what):
+    """A changed chunk opcode (the chunk reads as an unknown record) or a message index
+    length that ends the record walk early loses messages no CRC sees: the CRC-checked
+    summary's statistics count them, so the file is refused, and --salvage reads the rest
+    with the loss in the warning."""
+    p = write_variant(tmp_path / "s.mcap", n=60, chunk_size=256,
+                      compression=COMPRESSION["zstd"])
+    data = bytearray(p.read_bytes())
+    recs = _records(bytes(data))
+    chunk = [r for r in recs if r[0] == 0x06][30]
+    midx = [r for r in recs if r[0] == 0x07 and r[1] > chunk[1]][0]
+    if what == "chunk opcode":
+        data[chunk[1]] ^= 0xD9
+    else:
+        data[midx[1] + 1] ^= 0x54
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(CubliError, match="summary .CRC ok. lists [0-9]+ more message"):
+        read_mcap_signals([bad], MAP)
+    expect = "statistics list not found" if what == "chunk opcode" else "truncated or corrupt"
+    with pytest.warns(CubliWarning, match=expect):
+        got = read_mcap_signals([bad], MAP, salvage=True)
+    truth = official(p)
+    assert sum(v.values.size for v in got.signals.values()) < sum(
+        t.size for t, _v in truth.values())

@@ -135,6 +135,7 @@ class FileReport:
     error: str = ""
     orphans: int = 0
     bad_times: int = 0
+    missing: int = 0
     channels: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
@@ -166,6 +167,9 @@ class FileReport:
             parts.append(f"{self.orphans} message(s) on undefined channels skipped")
         if self.bad_times:
             parts.append(f"{self.bad_times} message(s) with an impossible log time skipped")
+        if self.missing:
+            parts.append(f"{self.missing} message(s) the summary's statistics list not found "
+                         "(damaged records)")
         if not parts:
             return None
         return (f"{self.file}: MCAP {'; '.join(parts)}; salvaged {self.messages} message(s), "
@@ -277,13 +281,39 @@ def scan_file(name: str, buf: np.ndarray, want: Callable[[ChannelRecord], bool],
     if top is None:
         top = walk_records(buf, 8, buf.size, limit=1 << 62, stop_at_footer=True)
     try:
-        _scan(name, buf, top, want, salvage, report, consume, index)
+        seen = _scan(name, buf, top, want, salvage, report, consume, index)
     except _Retry:
         reset()
         fresh = FileReport(report.file, report.size)
         report.__dict__.update(fresh.__dict__)
         report.notes.append("summary chunk index disagreed with the statistics: read whole")
-        _scan(name, buf, top, want, salvage, report, consume, None)
+        seen = _scan(name, buf, top, want, salvage, report, consume, None)
+    _check_counts(name, info, want, seen, salvage, report)
+
+
+def _check_counts(name: str, info: dict | None, want: Callable[[ChannelRecord], bool],
+                  seen: dict[int, int], salvage: bool, report: FileReport) -> None:
+    """Compare the wanted messages read with a CRC-checked summary's statistics: records
+    lost to damage that no check saw (a chunk's opcode byte changed, so it reads as an
+    unknown record; a record length that ends the walk early) must not pass silently.
+    CubliError, or with ``salvage`` the loss counted in ``report.missing``."""
+    if info is None or info["crc"] != "ok" or not info.get("counts"):
+        return
+    wanted = [cid for cid, ch in info["channels"].items() if want(ch)]
+    short = {cid: info["counts"].get(cid, 0) - seen.get(cid, 0) for cid in wanted}
+    lost = sum(n for n in short.values() if n > 0) - report.orphans - report.bad_times
+    if lost <= 0 or report.refused or report.dropped_messages:
+        return  # nothing missing, or the loss is reported already (salvage)
+    if salvage:
+        report.missing = lost
+        return
+    topics = sorted({info["channels"][c].topic for c, n in short.items() if n > 0})
+    where = (f"; the record walk stops at byte {report.stopped_at} ({report.error})"
+             if not report.complete else "")
+    raise CubliError(
+        f"{name}: the summary (CRC ok) lists {lost} more message(s) on {', '.join(topics)} "
+        f"than the records hold: records were damaged{where}; nothing is read from a "
+        "damaged file (--salvage reads what is left and reports the loss)")
 
 
 class _State:
@@ -329,7 +359,8 @@ class _State:
 
 
 def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
-          report: FileReport, consume, index: dict | None) -> None:
+          report: FileReport, consume, index: dict | None) -> dict[int, int]:
+    """Walk the records (chunks batched); returns the wanted messages read per channel."""
     mv = memoryview(buf)
     footer = top.op.size and top.op[-1] == OP_FOOTER
     report.complete = bool(footer)
@@ -362,6 +393,7 @@ def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
         for cid in st.wanted:
             if index["counts"].get(cid, -1) != st.seen.get(cid, 0):
                 raise _Retry
+    return st.seen
 
 
 def _events(top) -> list[tuple[int, int]]:  # noqa: ANN001 - a Walk
@@ -710,11 +742,14 @@ class _Chunks:
         sizes = np.concatenate([p.sizes for p in pending])
         limits = np.concatenate([p.limits for p in pending])
         starts = np.concatenate([[0], np.cumsum(sizes[:-1])]).astype(np.int64)
+        if not sizes.any():  # chunks of no bytes (valid, nothing in them)
+            return
         w = self._walk(ks, buf, starts, int(limits.sum()))
         per = np.bincount(np.searchsorted(starts, w.pos, side="right") - 1,
                           minlength=ks.size)
-        at = np.minimum(np.searchsorted(w.pos, starts), max(w.pos.size - 1, 0))
-        aligned = w.pos.size > 0 and bool(np.all(w.pos[at] == starts))
+        full = starts[sizes > 0]  # an empty chunk starts where the next one does (or at the end)
+        at = np.minimum(np.searchsorted(w.pos, full), max(w.pos.size - 1, 0))
+        aligned = w.pos.size > 0 and bool(np.all(w.pos[at] == full))
         if w.error or not aligned or np.any(per > limits):
             if ks.size == 1:
                 k = int(ks[0])
