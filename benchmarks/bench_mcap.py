@@ -302,12 +302,12 @@ def bench_layouts(log: Path, tmp: Path, repeat: int, only: str = "") -> dict:
 
 #: The stock-decoder process: every message decoded by mcap_ros2's DecoderFactory through
 #: ``iter_decoded_messages``, the five fields picked (what a user would write).
-STOCK_PROCESS = """
-import sys
-import mcap.reader
+#: Every message decoded by the stock decoders, the five fields picked (``path`` given);
+#: ``counts`` holds the messages per topic.
+STOCK_DECODE = """
 from mcap_ros2.decoder import DecoderFactory
 vals = {t: [] for t in TOPICS}
-with open(sys.argv[1], "rb") as fh:
+with open(path, "rb") as fh:
     rd = mcap.reader.make_reader(fh, decoder_factories=[DecoderFactory()])
     for _s, ch, msg, dec in rd.iter_decoded_messages(log_time_order=False):
         st = dec.header.stamp
@@ -320,8 +320,10 @@ with open(sys.argv[1], "rb") as fh:
             vals[ch.topic].append((t, dec.vector.x))
         else:
             vals[ch.topic].append((t, dec.effort[0]))
-print({t: len(v) for t, v in vals.items()})
+counts = {t: len(v) for t, v in vals.items()}
 """.replace("TOPICS", repr(TOPICS))
+STOCK_PROCESS = "import sys\nimport mcap.reader\npath = sys.argv[1]\n" + STOCK_DECODE \
+    + "print(counts)\n"
 
 
 def compiled_env(tmp: Path) -> dict:
@@ -444,24 +446,8 @@ def main() -> None:
                "messages_per_s_fast": round(info["messages"] / fast["wall_s"]),
                "messages_per_s_stock": round(info["messages"] / stock["wall_s"])}
         if not args.skip_bare:
-            bare = run_job(imports, f"""
-                from mcap_ros2.decoder import DecoderFactory
-                vals = {{t: [] for t in {TOPICS!r}}}
-                with open({str(log)!r}, "rb") as fh:
-                    rd = mcap.reader.make_reader(fh, decoder_factories=[DecoderFactory()])
-                    for _s, ch, msg, dec in rd.iter_decoded_messages(log_time_order=False):
-                        st = dec.header.stamp
-                        t = st.sec * 1_000_000_000 + st.nanosec
-                        if ch.topic == "/cubli/imu":
-                            vals[ch.topic].append((t, dec.angular_velocity.x))
-                        elif ch.topic == "/cubli/wheel":
-                            vals[ch.topic].append((t, dec.velocity[0], dec.effort[0]))
-                        elif ch.topic == "/cubli/tilt":
-                            vals[ch.topic].append((t, dec.vector.x))
-                        else:
-                            vals[ch.topic].append((t, dec.effort[0]))
-                RESULT = {{t: len(v) for t, v in vals.items()}}
-                """, repeat=1)
+            bare = run_job(imports, f"path = {str(log)!r}\n" + STOCK_DECODE
+                           + "RESULT = counts\n", repeat=1)
             out["baseline_bare_mcap_ros2"] = bare
             out["speedup_vs_bare_decoder"] = round(bare["wall_s"] / fast["wall_s"], 1)
         out["target_speedup"] = 10
