@@ -114,7 +114,7 @@ print(acc)
 """
 
 #: The floor process of the local polynomial method: the same reads, and from the same
-#: samples every period's spectrum at the lines and the whole record's at the LPM's bins
+#: samples every kept period's spectrum at the lines and the whole record's at the LPM's bins
 #: (:func:`cubli_sysid.frf.banddft.period_record_bins`, the one pass ``estimate`` makes;
 #: the reference's period spectra only), nothing else (no checks, no LPM fit, no FRF, no
 #: file, no command-line start-up).
@@ -136,7 +136,8 @@ with h5py.File(sys.argv[1], "r") as fh:
                 acc += float(np.fft.rfft(x.reshape(-1, {N}), axis=-1)[:, 1].real.sum())
                 continue
             setup = setup or lpm_setup(lines, {N}, x.size // {N})
-            Xp, Xr = period_record_bins(x, {N}, lines, setup.record_bins)
+            Xp, Xr = period_record_bins(x, {N}, lines, setup.record_bins,
+                                        period_from={PT})  # the kept periods'
             acc += float(Xp[:, 0].real.sum() + Xr[0, 0].real)
 print(acc)
 """
@@ -153,10 +154,18 @@ def cli_script() -> str:
 
 def whole_processes(log: Path, out: Path, repeat: int) -> dict:
     """``cubli-sysid estimate`` (default ``--transient lpm``, and ``skip``) against the bare
-    process, whole processes in turn (:func:`_measure.run_processes`), medians."""
+    process, whole processes in turn (:func:`_measure.run_processes`), medians.
+
+    All run with their modules compiled beforehand (``bench_mcap.compiled_env``: one
+    warm-up run of each), as an installed package's are at installation, not in every
+    measured process."""
+    import subprocess
+
     from _measure import run_processes
+    from bench_mcap import compiled_env
 
     exe = cli_script()
+    env = compiled_env(out.parent)
     cmds = {
         "project_estimate": [exe, "estimate", str(log), "-o", str(out), "--force"],
         "project_estimate_skip": [exe, "estimate", str(log), "-o", str(out), "--force",
@@ -166,9 +175,11 @@ def whole_processes(log: Path, out: Path, repeat: int) -> dict:
         "baseline_read_rfft_record_rfft": [
             sys.executable, "-c", BARE.format(signals=SIGNALS, N=N, record=True), str(log)],
         "floor_read_period_and_record_bins": [
-            sys.executable, "-c", FLOOR.format(signals=SIGNALS, N=N), str(log)],
+            sys.executable, "-c", FLOOR.format(signals=SIGNALS, N=N, PT=PT), str(log)],
     }
-    res = run_processes(cmds, repeat=repeat)
+    for cmd in cmds.values():  # the warm-up: bytecode written to the cache
+        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    res = run_processes(cmds, repeat=repeat, env=env)
     base = res["baseline_read_rfft"]
     for name in ("project_estimate", "project_estimate_skip"):
         r = res[name]

@@ -25,12 +25,13 @@ stock ones). Target: read_signals >= 10 x faster than the stock decoder.
 
 ``whole_processes`` (issue 16): ``cubli-sysid estimate LOG --design D -o FRF`` against a
 process that decodes every message with the stock ``mcap_ros2`` decoder
-(:data:`STOCK_PROCESS`), run in turn ``--processes`` times (medians of wall and CPU time,
-peak memory), both with their modules' bytecode compiled in a warm-up run
-(:func:`compiled_env`); goal >= 40 x. ``estimate_memory``: the estimate's peak of Python
-allocations (tracemalloc; the memory-mapped log is not counted) against the decoded
-signals (five signals of value and stamp); goal <= 2 x. ``--keep DIR`` keeps (and reuses)
-the log.
+(:data:`STOCK_PROCESS`) and the floor process (:data:`FLOOR_PROCESS`: Python, numpy and
+zstandard started, the file mapped, every chunk decompressed and its CRC checked), run in
+turn ``--processes`` times (medians of wall and CPU time, peak memory), all with their
+modules' bytecode compiled in a warm-up run (:func:`compiled_env`); goal >= 40 x.
+``estimate_memory``: the estimate's peak of Python allocations (tracemalloc; the
+memory-mapped log is not counted) against the decoded signals (five signals of value and
+stamp); goal <= 2 x. ``--keep DIR`` keeps (and reuses) the log.
 
 ``--layouts`` instead writes the same log in every layout of :data:`LAYOUTS` (lz4 and
 uncompressed chunks, unchunked, without indexes or statistics, without summary, 1 KiB and
@@ -325,6 +326,33 @@ counts = {t: len(v) for t, v in vals.items()}
 STOCK_PROCESS = "import sys\nimport mcap.reader\npath = sys.argv[1]\n" + STOCK_DECODE \
     + "print(counts)\n"
 
+#: The floor of any reader of the log (issue 16): a process that starts Python, imports
+#: numpy and zstandard, maps the file and decompresses every chunk (top-level records
+#: walked by ``struct``), each chunk's CRC checked. It decodes nothing.
+FLOOR_PROCESS = """
+import mmap, struct, sys, zlib
+import numpy  # noqa: F401
+import zstandard
+with open(sys.argv[1], "rb") as fh:
+    m = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+mv, d = memoryview(m), zstandard.ZstdDecompressor()
+pos, end, total = 8, len(m) - 8, 0
+while pos < end:
+    op, n = struct.unpack_from("<BQ", m, pos)
+    if op == 0x06:  # chunk: times, uncompressed size and CRC, compression, records
+        p = pos + 9
+        usize, ucrc, clen = struct.unpack_from("<QII", m, p + 16)
+        comp = bytes(m[p + 32:p + 32 + clen])
+        (rlen,) = struct.unpack_from("<Q", m, p + 32 + clen)
+        data = mv[p + 40 + clen:p + 40 + clen + rlen]
+        out = d.decompress(data, max_output_size=usize) if comp == b"zstd" else data
+        if len(out) != usize or (ucrc and zlib.crc32(out) != ucrc):
+            raise SystemExit("chunk check failed")
+        total += len(out)
+    pos += 9 + n
+print(total)
+"""
+
 
 def compiled_env(tmp: Path) -> dict:
     """The benchmarks' environment with a bytecode cache in ``tmp`` (``PYTHONPYCACHEPREFIX``;
@@ -357,11 +385,17 @@ def whole_processes(log: Path, design: Path, out: Path, repeat: int, info: dict)
     res = run_processes({
         "project_estimate": project,
         "stock_decoder": [sys.executable, "-c", STOCK_PROCESS, str(log)],
+        "floor": [sys.executable, "-c", FLOOR_PROCESS, str(log)],
     }, repeat=repeat, env=env)
-    res["speedup_estimate_over_stock"] = round(
-        res["stock_decoder"]["wall_s"] / res["project_estimate"]["wall_s"], 1)
-    res["cpu_speedup_estimate_over_stock"] = round(
-        res["stock_decoder"]["cpu_s"] / res["project_estimate"]["cpu_s"], 1)
+    for name, key in (("project_estimate", "estimate"), ("floor", "floor")):
+        res[f"speedup_{key}_over_stock"] = round(
+            res["stock_decoder"]["wall_s"] / res[name]["wall_s"], 1)
+        res[f"cpu_speedup_{key}_over_stock"] = round(
+            res["stock_decoder"]["cpu_s"] / res[name]["cpu_s"], 1)
+    res["estimate_over_floor"] = round(
+        res["project_estimate"]["wall_s"] / res["floor"]["wall_s"], 2)
+    res["cpu_estimate_over_floor"] = round(
+        res["project_estimate"]["cpu_s"] / res["floor"]["cpu_s"], 2)
     mem = run_job("import tracemalloc, warnings\n"
                   "from cubli_sysid.workflows.estimate import estimate_logs", f"""
         tracemalloc.start()

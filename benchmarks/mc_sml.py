@@ -14,9 +14,13 @@ data:
 - ``default/paper/skip``: eq. 31 on the skip FRF (the behaviour before the LPM);
 - ``g2/sml``, ``g2/paper``: omega_h alone with the total variance, Theta_w held (the
   paper's G2 fit), on the LPM FRF;
-- ``default/rank1``: a prototype, not a ``fit_frf`` option: the default free parameters
-  with fixed weights at the default fit's estimate, the noise covariance plus the
-  friction's distortion as a rank-one input-referred term (:func:`rank_one_covariance`).
+- ``default/rank1``: ``fit_frf(distortion="rank1")`` on the LPM FRF: the sample ML cost
+  weighted by the noise covariance plus the friction's distortion as a rank-one
+  input-referred term ``s_k v v^H``, ``v = G_0 + (G_0 - G) T_k``
+  (:mod:`cubli_sysid.fit.distortion`);
+- ``total/sml``: the three outputs with the per-output total variances.
+
+``--fits`` runs a subset (``default/sml`` always).
 
 Under nonlinear distortions the fits are also compared with the best linear
 approximation (:func:`bla_targets`: the mean of the runs' FRFs fitted with the Monte
@@ -39,6 +43,7 @@ Run by hand (2 worker processes)::
     python benchmarks/mc_sml.py --runs 100                        # both friction cases
     python benchmarks/mc_sml.py --runs 200 --coulomb 0 --transient-periods 0 --frf-only
     python benchmarks/mc_sml.py --runs 100 --coulomb 0 --slow-loop --frf-only
+    python benchmarks/mc_sml.py --runs 200 --fits default/sml,default/paper,default/rank1
 """
 
 from __future__ import annotations
@@ -111,8 +116,12 @@ def run_one(job: tuple) -> dict:
         return out
     results: dict = {}
     for name, fk, cfg, cost in RUNS:
-        if cost == "rank1":  # the prototype weighting, at the default fit's estimate
-            res = rank_one_fit(frfs[fk], results["default/sml"].params)
+        if name not in case["fits"]:
+            continue
+        t_fit = time.process_time()
+        if cost == "rank1":
+            res = fit_frf(frfs[fk], cost="sml", distortion="rank1", n_starts=case["starts"],
+                          **FITS[cfg])
         else:
             res = fit_frf(frfs[fk], cost=cost, n_starts=case["starts"], **FITS[cfg])
         results[name] = res
@@ -126,43 +135,8 @@ def run_one(job: tuple) -> dict:
             "beyond_nonlinear": bool(res.verdict == "model error"
                                      and not v["within_nonlinear"]),
             "nonlinear": bool(v["nonlinear"]), "method": u["method"],
-            "converged": bool(res.converged)}
+            "converged": bool(res.converged), "seconds": time.process_time() - t_fit}
     return out
-
-
-def rank_one_covariance(frf, p) -> np.ndarray:
-    """Covariance of G (F, 3, 3) at the model ``p`` with the wheel friction's distortion
-    as an input-referred disturbance: the noise covariance of the equation error at the
-    model plus ``s_k G G^H``. The friction torque acts where the motor torque does, so its
-    distortion adds to the output ``G d``: rank one along G (the Monte Carlo's total minus
-    noise covariance is, to 1e-3). ``s_k`` is the total covariance's variance along G
-    minus the noise's, smoothed over the lines by a cubic in log f fitted to its log (the
-    3-dof values biased by ``E log Gamma(3)/3 = -0.176``). A prototype for issue 17 (not a
-    ``fit_frf`` option): fitted with fixed weights by :func:`rank_one_fit`."""
-    g = edge.frf_sampled(p, frf.f, frf.fs).T  # (F, 3)
-    M = np.concatenate([-g[:, :, None], np.broadcast_to(np.eye(3), (g.shape[0], 3, 3))], 2)
-    u2 = np.abs(frf.U_R[0, 0])[:, None, None] ** 2
-    cn, ct = (np.einsum("fij,fjk,flk->fil", M, c[:, 0], np.conj(M)) / u2
-              for c in (frf.spectra_cov_noise, frf.spectra_cov_total))
-    ni = np.linalg.inv(cn)
-    a = np.real(np.einsum("fi,fij,fj->f", np.conj(g), ni, g))
-    t = np.real(np.einsum("fi,fij,fjk,fkl,fl->f", np.conj(g), ni, ct, ni, g)) / a**2
-    x = np.log(frf.f)
-    t_s = np.exp(np.polyval(np.polyfit(x, np.log(t) + 0.1758, 3), x))
-    s_k = np.clip(t_s - 1.0 / a, 0.0, None)
-    return cn + s_k[:, None, None] * np.einsum("fi,fj->fij", g, np.conj(g))
-
-
-def rank_one_fit(frf, p):
-    """The default free parameters fitted with the fixed weights of
-    :func:`rank_one_covariance` at ``p`` (``fit_frf``, paper cost, from ``p``)."""
-    import dataclasses
-
-    C = rank_one_covariance(frf, p)
-    v = np.real(np.einsum("fii->if", C))[:, None, :]
-    frf_w = dataclasses.replace(frf, cov_noise=C, var_noise=v, spectra_cov_noise=None,
-                                spectra_cov_total=None)
-    return fit_frf(frf_w, start=p, cost="paper", weight="noise", n_starts=1)
 
 
 def _mc_crb(G: np.ndarray, truth: dict, rows: list[int], free: list[str],
@@ -294,6 +268,8 @@ def summarize_fits(recs: list[dict]) -> dict:
     mean_truth = {k: float(np.mean([t[k] for t in truth])) for k in truth[0]}
     bla = bla_targets(recs, recs[0]["fits"]["default/sml"]["free"])
     for name, fk, cfg, _cost in RUNS:
+        if name not in recs[0]["fits"]:
+            continue
         fr = [r["fits"][name] for r in recs]
         free = fr[0]["free"]
         est, std = np.array([x["est"] for x in fr]), np.array([x["std"] for x in fr])
@@ -333,6 +309,7 @@ def summarize_fits(recs: list[dict]) -> dict:
             "realization_level_fraction": float(np.mean([x["method"] == "realizations"
                                                          for x in fr])),
             "converged_fraction": float(np.mean([x["converged"] for x in fr])),
+            "cpu_seconds_mean": float(np.mean([x["seconds"] for x in fr])),
         }
     out["bla"] = bla
     return out
@@ -340,11 +317,18 @@ def summarize_fits(recs: list[dict]) -> dict:
 
 def run_case(runs: int, coulomb: float, seed: int, transient_periods: int = 1,
              slow_loop: bool = False, frf_only: bool = False, starts: int = 4,
-             workers: int = 2, noise: dict | None = None) -> dict:
-    """``runs`` experiments of one case, on ``workers`` processes; the summaries."""
+             workers: int = 2, noise: dict | None = None,
+             fits: list[str] | None = None) -> dict:
+    """``runs`` experiments of one case, on ``workers`` processes; the summaries
+    (``fits``: the :data:`RUNS` names to fit, default all; ``default/sml`` always)."""
+    names = [r[0] for r in RUNS]
+    fits = names if fits is None else ["default/sml"] + [f for f in fits if f != "default/sml"]
+    unknown = [f for f in fits if f not in names]
+    if unknown:
+        raise SystemExit(f"--fits: unknown {', '.join(unknown)}; choose {', '.join(names)}")
     case = {"coulomb": coulomb, "seed": seed, "transient_periods": transient_periods,
             "slow_loop": slow_loop, "frf_only": frf_only, "starts": starts,
-            "noise": noise or {}}
+            "noise": noise or {}, "fits": fits}
     with ProcessPoolExecutor(workers) as ex:
         recs = list(ex.map(run_one, [(i, case) for i in range(runs)], chunksize=4))
     out = {"case": case, "runs": runs, "frf": summarize_frfs(recs)}
@@ -366,6 +350,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frf-only", action="store_true", help="estimate only, no fits")
     ap.add_argument("--starts", type=int, default=4, help="optimiser starts of each fit")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--fits", help="comma-separated fits to run (default all): "
+                    + ", ".join(r[0] for r in RUNS))
     args = ap.parse_args(argv)
     cases = args.coulomb if args.coulomb is not None else [0.0, SimSettings().coulomb]
     noise = {"input_noise": 0.002, "wheel_noise": 0.005} if args.slow_loop else None
@@ -374,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     for cc in cases:
         result["cases"][f"coulomb={cc:g}"] = run_case(
             args.runs, cc, args.seed, args.transient_periods, args.slow_loop, args.frf_only,
-            args.starts, args.workers, noise)
+            args.starts, args.workers, noise,
+            None if args.fits is None else args.fits.split(","))
     result["seconds"] = round(time.time() - t0, 1)
     json.dump(result, sys.stdout, indent=1)
     print()

@@ -73,6 +73,12 @@ def fit(
         "auto", "--weight", help="auto | total | noise: total = per-output total variances "
         "(the paper, default for one output), noise = full noise covariance (default for "
         "several outputs)."),
+    distortion: str = typer.Option(
+        "none", "--distortion", help="none | rank1: rank1 = sample ML weighted by the "
+        "noise covariance plus a rank-one input-referred distortion s_k v v^H, v = G_0 + "
+        "(G_0 - G) T_k (G_0 the plain SML fit, T_k the input's response to the distortion; wheel "
+        "friction; needs --cost sml, the noise weighting, one input; lowers the l_h bias "
+        "under friction but understates the C_w std, see docs/validation.md)."),
     delay: bool = typer.Option(False, "--delay", help="Also fit the input delay tau [s]."),
     uncertainty: str = typer.Option(
         "auto", "--uncertainty", help="auto | lines | realizations: covariance from the "
@@ -94,6 +100,7 @@ def fit(
         frf_file, output, params_path=params, params_out=params_out, force=force,
         free=_split(free), fixed=_parse_fix(fix), outputs=_split(outputs), weight=weight,
         delay=delay, n_starts=starts, uncertainty=uncertainty, cost=cost, model=model,
+        distortion=distortion,
     )
     if result.weighting.note:
         warn(result.weighting.note)

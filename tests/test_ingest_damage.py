@@ -68,14 +68,21 @@ def test_flipped_bytes_never_give_wrong_values(tmp_path, compression):
     assert outcome["refused"] >= 55, outcome
 
 
-def test_crc_mismatch_refused_with_offset_and_topic_or_salvaged(tmp_path):
-    p = write_variant(tmp_path / "v.mcap", n=80, chunk_size=2048)
+def _flip_in_chunk(p, k: int):
+    """A copy of the log ``p`` (next to it, ``bad.mcap``) with one bit flipped in the
+    middle of chunk ``k``'s data; returns its path and the chunk's offset."""
     data = bytearray(p.read_bytes())
-    off = chunk_offsets(bytes(data))[1]
+    off = chunk_offsets(bytes(data))[k]
     a, b = chunk_data_range(bytes(data), off)
     data[(a + b) // 2] ^= 0x10
-    bad = tmp_path / "bad.mcap"
+    bad = p.parent / "bad.mcap"
     bad.write_bytes(bytes(data))
+    return bad, off
+
+
+def test_crc_mismatch_refused_with_offset_and_topic_or_salvaged(tmp_path):
+    p = write_variant(tmp_path / "v.mcap", n=80, chunk_size=2048)
+    bad, off = _flip_in_chunk(p, 1)
     with pytest.raises(CubliError) as info:
         read_mcap_signals([bad], MAP)
     msg = str(info.value)
@@ -91,6 +98,27 @@ def test_crc_mismatch_refused_with_offset_and_topic_or_salvaged(tmp_path):
         keep = np.isin(t, got.signals[s].t_ns)
         assert 0 < got.signals[s].values.size < v.size or s == "be"
         assert np.array_equal(got.signals[s].values, v[keep]), s
+
+
+def test_salvage_keeps_the_summary_channels_when_their_chunk_is_dropped(tmp_path):
+    """The first chunk holds the Channel records; dropped with ``salvage``, the messages
+    of the later chunks are still read on the CRC-checked summary's channels (not skipped
+    as messages on undefined channels), and the loss is the dropped chunk's."""
+    p = write_variant(tmp_path / "v.mcap", n=40, chunk_size=256)
+    bad, off = _flip_in_chunk(p, 0)
+    with pytest.warns(CubliWarning, match=f"chunk at byte {off}.*dropped"):
+        got = read_mcap_signals([bad], MAP, salvage=True)
+    rep = got.reports[0]
+    assert rep.orphans == 0
+    assert [c["offset"] for c in rep.as_dict()["chunks_refused"]] == [off]
+    ref = official(p)
+    kept = 0
+    for s, (t, v) in ref.items():
+        keep = np.isin(t, got.signals[s].t_ns)
+        assert np.array_equal(got.signals[s].values, v[keep]), s
+        kept += int(keep.sum())
+    total = sum(v.size for _t, v in ref.values())
+    assert 0 < total - kept <= rep.as_dict()["chunks_refused"][0]["messages"] * 2
 
 
 def test_data_section_crc_is_checked(tmp_path):

@@ -287,3 +287,46 @@ def test_small_chunks_batched_equal_official_and_damaged_one_refused(tmp_path, c
     ref = official(p)
     n_lost = sum(ref[s][1].size - kept[s].values.size for s in ref)
     assert 0 < n_lost <= 8  # a 256-byte chunk holds a few messages
+
+
+def test_one_topic_two_schemas_interleaved_read_fast_as_stock(tmp_path):
+    """Two channels of one topic with different schemas (one with a header, one without:
+    its stamps are the log times) interleaved in one chunk: each message read with its own
+    schema's plan (kept per schema, not per topic), the stock decoders' values."""
+    from mcap.writer import Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from cubli_sysid.io.mcap_ros2 import MSGDEFS
+
+    v3s = "geometry_msgs/msg/Vector3Stamped"
+    bare, bare_def = "test_msgs/msg/BareVector", (
+        "geometry_msgs/Vector3 vector\n" + "=" * 80 + "\nMSG: geometry_msgs/Vector3\n"
+        "float64 x\nfloat64 y\nfloat64 z\n")
+    enc = {v3s: serialize_dynamic(v3s, MSGDEFS[v3s])[v3s],
+           bare: serialize_dynamic(bare, bare_def)[bare]}
+    cm = channel_map_from_mapping({"signals": {"theta_h": {"topic": "/cubli/tilt",
+                                                           "field": "vector.x"}}})
+    p = tmp_path / "two_schemas.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        cids = [w.register_channel("/cubli/tilt", "cdr",
+                                   w.register_schema(n, "ros2msg", d.encode()))
+                for n, d in ((v3s, MSGDEFS[v3s]), (bare, bare_def))]
+        for k in range(40):  # the order of the channels changes along the file
+            stamped = (k // 3 + k) % 2 == 0
+            msg = {"vector": {"x": 0.5 * k + 0.125, "y": 0.0, "z": 0.0}}
+            if stamped:
+                msg["header"] = {"stamp": {"sec": 2, "nanosec": 1000 * k}, "frame_id": "e"}
+            w.add_message(cids[0 if stamped else 1], log_time=10**9 + 7 * k,
+                          data=enc[v3s if stamped else bare](msg), publish_time=k)
+        w.finish()
+    fast = mcap_fast.read_signals_fast([p], cm)
+    assert fast is not None
+    ref = stock([p], cm)
+    assert_same(fast, ref)
+    assert fast["theta_h"].values.tolist() == [0.5 * k + 0.125 for k in range(40)]
+    # header stamps where there is a header, log times elsewhere (independent of both)
+    want = [2 * 10**9 + 1000 * k if (k // 3 + k) % 2 == 0 else 10**9 + 7 * k
+            for k in range(40)]
+    assert sorted(fast["theta_h"].t_ns.tolist()) == sorted(want)

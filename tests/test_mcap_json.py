@@ -177,16 +177,16 @@ def test_decode_json_equals_per_message_loads(bad, module):
     assert np.isinf(v[7 * 5]) and np.isinf(y[123]) == (bad == b"1e400")
 
 
-def _number_strings():
-    """Every string of up to 4 number bytes, and longer random ones."""
+def _number_strings(alphabet: str = "0123456789+-.eE", count: int = 20000, longest: int = 12):
+    """Every string of up to 4 bytes of ``alphabet`` (number bytes), and ``count`` longer
+    random ones of up to ``longest - 1`` number bytes."""
     import itertools
 
-    alphabet = "0123456789+-.eE"
     yield from ("".join(c) for n in range(1, 5) for c in itertools.product(alphabet, repeat=n))
     rng = np.random.default_rng(5)
     picks = np.array(list("0123456789" * 3 + "+-.eE"))
-    for _ in range(20000):
-        yield "".join(rng.choice(picks, int(rng.integers(5, 12))))
+    for _ in range(count):
+        yield "".join(rng.choice(picks, int(rng.integers(5, longest))))
 
 
 def test_number_grammar_is_jsons():
@@ -340,3 +340,69 @@ def test_stamps_the_walk_cannot_vouch_for_go_to_the_stock_decoder():
         doc = json.loads(texts[k])
         assert t1[k] == stamp_nanoseconds(doc["header"]["stamp"])
         assert t2[k] == stamp_nanoseconds(doc["t"])
+
+
+def _read_one(path, field: str, stamp: str = "log_time"):
+    cm = channel_map_from_mapping({"time": {"stamp": "log_time"}, "signals": {
+        "v": {"topic": "/j", "field": field, "stamp": stamp}}})
+    got = read_mcap_signals([path], cm)
+    return got.signals["v"], got.reports[0]
+
+
+def test_utf16_and_utf32_messages_are_the_stock_decoders(tmp_path, json_decoder):
+    """json.loads reads bytes in UTF-16 and UTF-32 too (detected from the zero bytes or a
+    byte order mark), which the byte-wise template scan cannot: such messages go to the
+    stock decoder (an escaped quote before a number in a string does not shift the
+    tokens; a truncated UTF-16 message is the stock decoder's error). A UTF-8 byte order
+    mark on some messages (each layout its own template): json.loads's values."""
+    text = '{"k":"\\"5","v":7}'
+    for enc in ("utf-16-le", "utf-16-be", "utf-16", "utf-32-le", "utf-32-be", "utf-32"):
+        texts = [text.replace("7", str(k)).encode(enc) for k in range(6)]
+        sig, rep = _read_one(write_json(tmp_path / f"{enc}.mcap", texts, texts), "v")
+        assert sig.values.tolist() == list(range(6)), enc
+        assert rep.fast_messages == 0, enc
+    bad = ['{"v":5}'.encode("utf-16-le"), '{"v":'.encode("utf-16-le") + b"56\x00}\x00"]
+    with pytest.raises(ValueError):
+        json.loads(bad[1])
+    with pytest.raises(CubliError, match="does not decode"):
+        _read_one(write_json(tmp_path / "odd.mcap", bad, bad), "v")
+    bom = b"\xef\xbb\xbf"
+    texts = [(bom if k % 3 != 1 else b"") + b'{"v":%d}' % k for k in range(30)]
+    for first in (texts, texts[1:]):  # the template with and without the mark
+        sig, rep = _read_one(write_json(tmp_path / "bom.mcap", first, first), "v")
+        assert sig.values.tolist() == [json.loads(t)["v"] for t in first]
+        assert rep.fast_messages + rep.stock_messages == len(first)
+
+
+def test_long_number_tokens_stay_on_the_fast_path(tmp_path, json_decoder):
+    """Number tokens of every length up to 300 bytes (integers, fractions, exponents), in
+    an object and as a bare message (the token ending the message and the chunk): all
+    read by the vectorised decoder, json.loads's values bit for bit."""
+    rng = np.random.default_rng(5)
+
+    def token(n: int, kind: int) -> str:
+        digits = "".join(str(d) for d in rng.integers(0, 10, n))
+        return [f"{1 + n % 9}{digits}"[:n], f"-0.{digits}"[:max(n, 4)],
+                f"{digits[:max(n - 5, 1)]}e-1{n % 10}".lstrip("0") or "7"][kind]
+
+    toks = [token(n, k) for n in [*range(1, 301), 65, 66, 67, 25, 26] * 2 for k in range(3)]
+    toks = ["7" if not t or t.startswith("e") else t for t in toks]
+    for form, field in (('{"w":1,"v":%s}', "v"), ("%s", "")):
+        texts = [(form % t).encode() for t in toks]
+        sig, rep = _read_one(write_json(tmp_path / "long.mcap", texts, texts), field)
+        want = np.array([float(json.loads(t)) for t in toks])
+        assert np.array_equal(sig.values.view(np.uint64), want.view(np.uint64)), form
+        assert rep.stock_messages == 0 and rep.fast_messages == len(texts), form
+
+
+def test_a_stamp_past_int64_is_refused_without_a_warning(tmp_path, json_decoder):
+    """A stamp in seconds whose nanoseconds overflow a double: the stock decoder's one-line
+    error, with no RuntimeWarning from the vectorised decoder before it."""
+    import warnings
+
+    texts = [b'{"v":1,"t":1e300}', b'{"v":2,"t":1e300}']
+    p = write_json(tmp_path / "t.mcap", texts, texts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(CubliError, match="not a time stamp"):
+            _read_one(p, "v", stamp="t")

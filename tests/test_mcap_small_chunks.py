@@ -334,3 +334,138 @@ def test_records_lost_without_a_crc_failing_are_caught_by_the_statistics(tmp_pat
     truth = official(p)
     assert sum(v.values.size for v in got.signals.values()) < sum(
         t.size for t, _v in truth.values())
+
+
+def _chunk_record(name: bytes, data: bytes, usize: int, crc: int = 7) -> bytes:
+    """A Chunk record (times 0) with compression ``name`` and compressed bytes ``data``."""
+    import struct
+
+    body = struct.pack("<QQQII", 0, 0, usize, crc, len(name)) + name \
+        + struct.pack("<Q", len(data)) + data
+    return struct.pack("<BQ", 0x06, len(body)) + body
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_chunk_headers_equal_per_record_parse(mixed):
+    """``chunk_headers`` (all records at once) reads what ``parse_chunk`` and
+    ``check_plausible`` read record by record, and marks irregular exactly those they
+    refuse: names of every length (one name throughout, or mixed), cut records, sizes no
+    compressor gives, an uncompressed chunk whose sizes differ."""
+    rng = np.random.default_rng(8)
+    names = [b"zstd", b"lz4", b"", b"gzip", b"zst", b"x"] if mixed else [b"lz4"]
+    recs = []
+    for k in range(400):
+        name = names[k % len(names)]
+        data = rng.integers(0, 256, int(rng.integers(0, 40)), dtype=np.uint8).tobytes()
+        usize = [len(data), len(data) + 5, 10**12, 3 * len(data)][int(rng.integers(0, 4))]
+        rec = _chunk_record(name, data, usize)
+        if k % 37 == 5:  # a record too short for its data length
+            rec = rec[:1] + (len(rec) - 9 - 3).to_bytes(8, "little") + rec[9:-3]
+        recs.append(rec)
+    src = b"\x00" * 3 + b"".join(recs)
+    buf = np.frombuffer(src, np.uint8)
+    pos = 3 + np.concatenate([[0], np.cumsum([len(r) for r in recs])[:-1]])
+    length = np.array([int.from_bytes(r[1:9], "little") for r in recs])
+    h = mcap_records.chunk_headers(buf, pos, length)
+    mv = memoryview(src)
+    for i, (p, n) in enumerate(zip(pos.tolist(), length.tolist(), strict=True)):
+        try:
+            head = mcap_records.parse_chunk(mv, p, n)
+            mcap_records.check_plausible(head)
+        except mcap_records.RecordError:
+            assert not h["regular"][i], i
+            continue
+        assert h["regular"][i], i
+        assert mcap_records.CHUNK_COMPRESSIONS[h["comp"][i]] == head.compression
+        assert (h["usize"][i], h["crc"][i], h["data_start"][i], h["data_length"][i],
+                h["limit"][i]) == (head.uncompressed_size, head.crc, head.data_start,
+                                   head.data_length, mcap_records.record_limit(head))
+    assert h["regular"].sum() > 60
+
+
+def test_lz4_batch_in_pieces_checks_every_size_and_crc(monkeypatch):
+    """lz4 blocks decompressed a few at a time (``LZ4_PIECES``): joined in order, and a
+    size one byte short or a CRC off in any piece (first, last, across a boundary) fails the
+    batch."""
+    monkeypatch.setattr(mcap_records, "LZ4_PIECES", 7)
+    rng = np.random.default_rng(9)
+    raw = _chunks(rng, 50)
+    frames = [lz4.frame.compress(c) for c in raw]
+    src = b"".join(frames)
+    length = np.array([len(f) for f in frames])
+    start = np.concatenate([[0], np.cumsum(length)[:-1]])
+    usize = np.array([len(c) for c in raw])
+    crc = np.array([zlib.crc32(c) for c in raw])
+    ok, start, length = mcap_records.lz4_blocks(np.frombuffer(src, np.uint8), start, length,
+                                                usize)
+    assert ok.all()
+    mv = memoryview(src)
+    assert mcap_records.decompress_batch(mv, 2, start, length, usize, crc) == b"".join(raw)
+    for k in (0, 6, 7, 49):
+        us, bad = usize.copy(), crc.copy()
+        us[k] += 1
+        bad[k] ^= 1 << 31
+        assert mcap_records.decompress_batch(mv, 2, start, length, us, crc) is None
+        assert mcap_records.decompress_batch(mv, 2, start, length, usize, bad) is None
+
+
+def test_crc32_is_zlibs():
+    rng = np.random.default_rng(10)
+    for n in (0, 1, 15, 63, 64, 65, 300, 5000, 70000):
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        for seed in (0, 1, 0xFFFFFFFF):
+            assert mcap_records.crc32(data, seed) == zlib.crc32(data, seed)
+
+
+@pytest.mark.parametrize("offsets", ["kept", "damaged", "none"])
+def test_summary_without_chunk_index_equals_the_full_summary(tmp_path, offsets):
+    """``summary_info(chunks=False)`` skips the chunk index group by the summary offsets:
+    its schemas, channels and statistics equal the full read's and the official reader's,
+    also when the summary offsets are absent or point to the wrong place (then the whole
+    summary is walked); the full read's chunk map and listed offsets are the official
+    reader's chunk index."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    from cubli_sysid.io.mcap_summary import summary_info
+
+    p = write_variant(tmp_path / "v.mcap", n=60, chunk_size=256,
+                      compression=COMPRESSION["zstd"],
+                      use_summary_offsets=offsets != "none")
+    data = bytearray(p.read_bytes())
+    with open(p, "rb") as fh:
+        ref = make_reader(fh).get_summary()
+    fpos = len(data) - 8 - 29
+    so_start = struct.unpack_from("<Q", data, fpos + 9 + 8)[0]
+    if offsets == "damaged":  # every group start moved by one byte, summary CRC redone
+        for at in range(so_start, fpos, 9 + 17):
+            struct.pack_into("<Q", data, at + 10, struct.unpack_from("<Q", data, at + 10)[0]
+                             + 1)
+        s_start = struct.unpack_from("<Q", data, fpos + 9)[0]
+        struct.pack_into("<I", data, fpos + 9 + 16, zlib.crc32(data[s_start:fpos + 9 + 16]))
+    buf = np.frombuffer(bytes(data), np.uint8)
+    full, part = summary_info(buf), summary_info(buf, chunks=False)
+    assert full is not None and part is not None and not part["chunks"]
+    for key in ("schemas", "channels", "counts", "channel_count", "crc", "summary_start"):
+        assert part[key] == full[key], key
+    assert set(full["channels"]) == set(ref.channels)
+    assert full["counts"] == dict(ref.statistics.channel_message_counts)
+    cis = ref.chunk_indexes
+    assert len(cis) > 50 and list(full["chunks"]) == [c.chunk_start_offset for c in cis]
+    assert all(full["chunks"][c.chunk_start_offset] == c.message_index_offsets for c in cis)
+    want = [o for c in cis for o in [c.chunk_start_offset, *c.message_index_offsets.values()]]
+    assert full["chunks"].listed().tolist() == want
+
+
+def test_walk_indexed_appends_then(tmp_path):
+    p = write_variant(tmp_path / "v.mcap", n=20, use_chunking=False)
+    buf = np.frombuffer(p.read_bytes(), np.uint8)
+    ref = mcap_records.walk_records(buf, 8, buf.size - 8)
+    half = ref.pos.size // 2
+    mid = int(ref.pos[half])
+    then = mcap_records.walk_records(buf, mid, buf.size - 8)
+    for offs in (ref.pos[:half], ref.pos[:half:3]):  # no stretch, or some, to walk
+        w = mcap_records.walk_indexed(buf, 8, mid, offs, 1 << 30, then=then)
+        assert np.array_equal(w.pos, ref.pos) and np.array_equal(w.op, ref.op)
+        assert np.array_equal(w.length, ref.length) and w.stop == then.stop

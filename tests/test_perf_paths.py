@@ -73,6 +73,14 @@ def test_streaming_equals_in_memory(tmp_path, monkeypatch):
     assert q["warnings"] == q0["warnings"] == []
     back = read_frf(tmp_path / "f.h5")
     compare(back, ref)
+    # --transient skip: the stream keeps each realization's period mean and scatter only
+    ref_s = estimate_frf(d, exp.realizations, transient="skip")
+    frf_s = estimate_logs([p], transient="skip")
+    compare(frf_s, ref_s)
+    tr, tr0 = frf_s.quality["transient_removal"], ref_s.quality["transient_removal"]
+    assert tr["method"] == tr0["method"] == "skip" and set(tr["signals"]) == set(tr0["signals"])
+    for name, v in tr["signals"].items():
+        assert v == pytest.approx(tr0["signals"][name], rel=1e-12)
 
 
 @pytest.mark.filterwarnings("ignore::cubli_sysid.errors.CubliWarning")
@@ -262,28 +270,55 @@ def test_period_and_record_bins_equal_numpy_fft():
     from cubli_sysid.frf.lpm import lpm_setup
 
     rng = np.random.default_rng(8)
-    cases = ((20_000, 21, np.arange(1, 101), 0), (20_000, 21, np.arange(1, 101), 1),
-             (4000, 11, np.arange(3, 200, 2), 1), (5000, 8, np.arange(1, 251), 0),
-             (2000, 7, np.arange(3, 60, 2), 2), (500, 8, np.arange(1, 40), 0))
+    # (N, periods, lines, first period of the record, first period transformed)
+    cases = ((20_000, 21, np.arange(1, 101), 0, 0), (20_000, 21, np.arange(1, 101), 1, 1),
+             (20_000, 21, np.arange(1, 101), 0, 1), (4000, 11, np.arange(3, 200, 2), 1, 0),
+             (5000, 8, np.arange(1, 251), 0, 2), (2000, 7, np.arange(3, 60, 2), 2, 2),
+             (500, 8, np.arange(1, 40), 0, 1))
     used = []
-    for N, P, lines, rf in cases:
+    for N, P, lines, rf, pf in cases:
         s = lpm_setup(lines, N, P - rf)
         kb = np.concatenate([lines, lines[:-1] + 1, [0]])  # excited, detection, DC
         used.append(banddft.period_split(N, P, P - rf, int(kb.max()),
                                          int(s.record_bins.max())))
         x = rng.standard_normal((2, P * N)) + 5.0
-        ref_p = np.fft.rfft(x.reshape(2, P, N), axis=-1)[..., kb]
+        ref_p = np.fft.rfft(x.reshape(2, P, N), axis=-1)[:, pf:, kb]
         ref_r = np.fft.rfft(x[:, rf * N:], axis=-1)[..., s.record_bins]
-        Xp, Xr = banddft.period_record_bins(x, N, kb, s.record_bins, record_from=rf)
+        Xp, Xr = banddft.period_record_bins(x, N, kb, s.record_bins, record_from=rf,
+                                            period_from=pf)
         assert Xp.shape == ref_p.shape and Xr.shape == ref_r.shape
         assert np.abs(Xp - ref_p).max() <= 1e-12 * np.abs(ref_p).max(), (N, P, rf)
         assert np.abs(Xr - ref_r).max() <= 1e-12 * np.abs(ref_r).max(), (N, P, rf)
-        Xp1, Xr1 = banddft.period_record_bins(x[1], N, kb, s.record_bins, record_from=rf)
+        Xp1, Xr1 = banddft.period_record_bins(x[1], N, kb, s.record_bins, record_from=rf,
+                                              period_from=pf)
         assert np.abs(Xp1 - ref_p[1]).max() <= 1e-12 * np.abs(ref_p).max()
         assert np.abs(Xr1 - ref_r[1]).max() <= 1e-12 * np.abs(ref_r).max()
-    assert used[0] == 50 and used[2] == 5 and used[-1] is None  # decimated, fallback
+    assert used[0] == 50 and used[3] == 5 and used[-1] is None  # decimated, fallback
     with pytest.raises(ValueError, match="whole periods"):
         banddft.period_record_bins(np.ones(1001), 100, [1], [5])
+    with pytest.raises(ValueError, match="whole periods"):
+        banddft.period_record_bins(np.ones(1000), 100, [1], [5], period_from=10)
+
+
+def test_period_record_bins_do_not_depend_on_the_fft_blocks(monkeypatch):
+    """The subsequences transformed a few at a time (page faults, memory) give the spectra
+    of one transform per combination block, whatever the FFT block: the sums over the
+    subsequences are grouped by the combination blocks alone, so only the FFTs' own
+    rounding could differ (none with numpy's FFT here: the test allows 1e-14)."""
+    from cubli_sysid.frf import banddft
+    from cubli_sysid.frf.lpm import lpm_setup
+
+    N, P, lines = 20_000, 21, np.arange(1, 101)
+    s = lpm_setup(lines, N, P)
+    x = np.random.default_rng(9).standard_normal(P * N)
+    monkeypatch.setattr(banddft, "FFT_BLOCK_SAMPLES", banddft.BLOCK_SAMPLES)
+    ref = banddft.period_record_bins(x, N, lines, s.record_bins, 0, 1)
+    for fft_block in (1, 3 * P * N // 50, 1 << 17):  # 1, 3 and 15 subsequences at a time
+        monkeypatch.setattr(banddft, "FFT_BLOCK_SAMPLES", fft_block)
+        got = banddft.period_record_bins(x, N, lines, s.record_bins, 0, 1)
+        for g, r in zip(got, ref, strict=True):
+            assert g.shape == r.shape and np.abs(g - r).max() <= 1e-14 * np.abs(r).max()
+    assert np.abs(ref[1] - np.fft.rfft(x)[s.record_bins]).max() <= 1e-12 * np.abs(ref[1]).max()
 
 
 def test_nonfinite_sample_refused_from_the_spectra():

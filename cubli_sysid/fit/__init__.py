@@ -1,6 +1,7 @@
 """Maximum-likelihood fit of physical parameters to an FRF (sample ML, or paper eq. 31)."""
 
 from cubli_sysid.fit.crb import crb_from_covariance, crb_from_frf
+from cubli_sysid.fit.distortion import DISTORTIONS, rank_one_cost_closed_form
 from cubli_sysid.fit.estimator import (
     DEFAULT_FREE,
     LOG_RANGE,
@@ -35,6 +36,8 @@ __all__ = [
     "params_from_fit",
     "COSTS",
     "sml_cost_closed_form",
+    "DISTORTIONS",
+    "rank_one_cost_closed_form",
     "crb_from_covariance",
     "crb_from_frf",
 ]

@@ -7,6 +7,7 @@ The fit works on the elements of ``vec(G)`` (column-major, element ``(i, j)`` at
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Mapping, Sequence
@@ -20,6 +21,12 @@ import scipy.stats
 from cubli_sysid.edge.plant import EDGE_MODEL, TAU_MAX
 from cubli_sysid.errors import CubliError
 from cubli_sysid.fit.crb import crb_from_frf, scaled_covariance
+from cubli_sysid.fit.distortion import (
+    RankOneSMLProblem,
+    distortion_for_fit,
+    rank_one_weighting,
+    resolve_distortion,
+)
 from cubli_sysid.fit.problem import LOG_RANGE, _Problem, _vec  # noqa: F401 (re-exported)
 from cubli_sysid.fit.result import FitResult, _num
 from cubli_sysid.fit.sml import SMLProblem, resolve_cost, sml_weighting_frf
@@ -100,7 +107,8 @@ def _starts(problem: _Problem, n_starts: int, seed: int) -> list[np.ndarray]:
 
 @dataclass(frozen=True)
 class _Optimum:
-    """The best of the starts: optimiser result, cost, runs, convergence, bounds."""
+    """The best of the starts: optimiser result, cost, runs, convergence, bounds; ``first``
+    the optimum of the plain SML fit a rank-one refit started from (else None)."""
 
     res: Any
     cost: float
@@ -108,6 +116,15 @@ class _Optimum:
     converged: bool
     lb: np.ndarray
     ub: np.ndarray
+    first: _Optimum | None = None
+
+    @property
+    def all_runs(self) -> list:
+        """Every start of both stages, each with its ``stage`` when there are two."""
+        if self.first is None:
+            return self.runs
+        return ([{**r, "stage": "sample ML"} for r in self.first.runs]
+                + [{**r, "stage": "rank-one refit"} for r in self.runs])
 
 
 def _optimise(prob: _Problem, n_starts: int, seed: int, max_nfev: int,
@@ -266,6 +283,11 @@ def _messages(opt: _Optimum, free: tuple[str, ...], n_starts: int) -> tuple[str,
                    f"{sum(r['status'] > 0 for r in opt.runs)} converged")
     else:
         message = f"did not converge from any of {n_starts} start(s): {res.message}"
+    if opt.first is not None:  # the rank-one refit from the plain SML fit
+        f = opt.first
+        message = (f"rank-one refit from the sample ML optimum: {message}; sample ML fit: "
+                   f"best of {len(f.runs)} start(s), "
+                   f"{sum(r['status'] > 0 for r in f.runs)} converged")
     if at_bound:
         message += (f"; {', '.join(at_bound)} at a bound (tau 0 .. {TAU_MAX:g} s, others "
                     f"within a factor {math.exp(LOG_RANGE):.0f} of the start): "
@@ -337,6 +359,7 @@ def fit_frf(
     frf_sha256: str | None = None,
     model: PlantModel | str | None = None,
     cost: str = "auto",
+    distortion: str = "none",
 ) -> FitResult:
     """Fit a sampled-data model to an FRF by maximum likelihood (sample ML or eq. 31).
 
@@ -392,6 +415,14 @@ def fit_frf(
         covariance of ``G_hat`` at ``G_hat``. ``"auto"`` (default): ``"sml"`` where the
         FRF has the spectra covariances, else ``"paper"`` (noted in ``cost_note``).
         ``weight`` chooses the noise or total covariance for either.
+    distortion : {"none", "rank1"}
+        ``"rank1"``: the sample ML cost weighted by the noise covariance plus a rank-one
+        input-referred distortion ``s_k v v^H`` with ``v(eta) = G_0 + (G_0 - G(eta)) T_k``
+        (wheel Coulomb friction; :mod:`cubli_sysid.fit.distortion`): ``s_k``, the loop
+        response ``T_k`` and ``G_0`` estimated from the FRF's total and noise spectra
+        covariances at the plain SML estimate, then the SML refitted from there. Needs
+        the SML cost, the noise weighting and one input. Not chosen automatically: under
+        wheel friction it understates the ``C_w`` std (docs/validation.md).
 
     Returns
     -------
@@ -432,9 +463,10 @@ def fit_frf(
     cost_key, cost_note = resolve_cost(frf, cost)
     frf, left_out = _drop_singular_lines(frf, rows, weight)
     weighting = make_weighting(frf, rows, "auto" if weight is None else weight)
+    dist_key = resolve_distortion(distortion, frf, rows, cost_key, weighting.key)
     prob, opt, p_hat, frf_w, weighting = _minimise(
         frf, rows, model_rows, weighting, start, free_t, model, cost_key, n_starts, seed,
-        max_nfev)
+        max_nfev, dist_key)
     u = _uncertainty(frf_w, prob, weighting, rows, p_hat, uncertainty, n_boot, seed)
     std = {name: float(math.sqrt(u.cov[i, i])) if u.cov[i, i] >= 0 else float("nan")
            for i, name in enumerate(free_t)}
@@ -463,22 +495,35 @@ def fit_frf(
         "verdict_z": VERDICT_Z,
         "identifiability": ident.message,
         "cost": cost,
+        "distortion": distortion,
     }
-    rv = frf_w.vec("var_total" if weighting.key == "total" else "var_noise")[rows]
+    dist = getattr(prob, "distortion", None)
     return FitResult(
         params=p_hat, start=start, nominal=nominal, free=free_t, covariance=u.cov, std=std,
         cost=opt.cost, expected_cost=float(u.expected), cost_std=u.cost_std,
         verdict=validation["verdict"], outputs=out_names, lines=np.asarray(frf.lines),
         f=np.asarray(frf.f), fs=float(frf.fs), G_hat=frf.vec("G")[rows],
-        G_model=prob.model(p_hat), residual_var=rv, converged=opt.converged,
-        message=message, weighting=weighting, settings=settings, starts=opt.runs,
+        G_model=prob.model(p_hat), residual_var=_residual_var(frf_w, rows, weighting, dist),
+        converged=opt.converged,
+        message=message, weighting=weighting, settings=settings, starts=opt.all_runs,
         warnings=warnings_,
         uncertainty=_uncertainty_record(u, uncertainty, weighting, free_t,
                                         int(frf.realizations)),
         validation=validation, frf_file=frf_file, frf_sha256=frf_sha256,
         at_bound=tuple(at_bound), model=model, cost_key=cost_key, cost_note=cost_note,
         crb=_crb(frf_w, prob, rows, p_hat),
+        distortion=None if dist is None else dist.record(np.asarray(frf.f)),
     )
+
+
+def _residual_var(frf_w: FRFData, rows: list[int], weighting: Weighting,
+                  dist: Any) -> np.ndarray:
+    """Per-element variance of the weighting (n_rows, F): ``var_total`` or ``var_noise``
+    (for the sample ML cost at the model), with the rank-one distortion the diagonal of
+    its weighting covariance."""
+    if dist is not None:
+        return np.real(np.einsum("fij,fij->if", weighting.chol, np.conj(weighting.chol)))
+    return frf_w.vec("var_total" if weighting.key == "total" else "var_noise")[rows]
 
 
 def _drop_singular_lines(frf: FRFData, rows: list[int],
@@ -503,7 +548,7 @@ def _drop_singular_lines(frf: FRFData, rows: list[int],
 
 def _minimise(frf: FRFData, rows: list[int], model_rows: list[int], weighting: Weighting,
               start: Any, free: tuple[str, ...], model: PlantModel, cost_key: str,
-              n_starts: int, seed: int, max_nfev: int) -> tuple:
+              n_starts: int, seed: int, max_nfev: int, distortion: str = "none") -> tuple:
     """Minimise the cost ``cost_key`` (``"paper"``: weights at G_hat, from ``n_starts``
     starts; ``"sml"``: at the model, :class:`cubli_sysid.fit.sml.SMLProblem`, from the
     paper cost's optimum over those starts and from the given start).
@@ -511,7 +556,10 @@ def _minimise(frf: FRFData, rows: list[int], model_rows: list[int], weighting: W
     Returns ``(problem, optimum, p_hat, frf_w, weighting)``: for the SML cost ``frf_w`` is
     the FRF with its covariances at the estimate (:func:`sml_weighting_frf`) and
     ``weighting`` the weighting there, which the uncertainty and validation then use as
-    fixed weights; for the paper's cost they are ``frf`` and the given weighting.
+    fixed weights; for the paper's cost they are ``frf`` and the given weighting. With
+    ``distortion="rank1"`` the SML optimum is the preliminary estimate at which the
+    distortion variance is estimated, and the rank-one weighted SML cost
+    (:class:`cubli_sysid.fit.distortion.RankOneSMLProblem`) is minimised from there.
     """
     if cost_key == "paper":
         prob = _Problem(frf, rows, model_rows, weighting, start, free, model)
@@ -527,8 +575,18 @@ def _minimise(frf: FRFData, rows: list[int], model_rows: list[int], weighting: W
     opt = _optimise(prob, n_starts, seed, max_nfev, starts=[
         ("paper optimum", near.res.x), ("start", prob.x_of(prob.start))])
     p_hat = prob.params(opt.res.x)
+    if distortion == "rank1":
+        dist = distortion_for_fit(frf, rows, prob, p_hat)
+        prob = RankOneSMLProblem(frf, rows, model_rows, weighting, start, free, dist, model)
+        opt = dataclasses.replace(
+            _optimise(prob, 1, seed, max_nfev, starts=[("sample ML optimum", opt.res.x)]),
+            first=opt)
+        p_hat = prob.params(opt.res.x)
     frf_w = sml_weighting_frf(frf, rows, prob, p_hat)
     w = make_weighting(frf_w, rows, weighting.key)
+    if distortion == "rank1":
+        w = rank_one_weighting(w, prob.covariance(prob.model(p_hat)),
+                               frf_w.cov_total[:, rows][:, :, rows], int(frf.realizations))
     w = Weighting(w.key, w.description, w.dof, w.chol, w.S_white, w.line_var,
                   weighting.note)
     prob.Linv = np.linalg.inv(w.chol)

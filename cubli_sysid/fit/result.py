@@ -86,6 +86,9 @@ class FitResult:
     crb : ndarray, shape (n, n), optional
         Cramer-Rao bound of the experiment for the free parameters
         (:func:`cubli_sysid.fit.crb.crb_from_frf`) [SI units squared].
+    distortion : dict, optional
+        The rank-one distortion weighting's record (``--distortion rank1``:
+        :meth:`cubli_sysid.fit.distortion.DistortionVariance.record`), else None.
     """
 
     params: Any
@@ -120,6 +123,7 @@ class FitResult:
     cost_key: str = "paper"
     cost_note: str = ""
     crb: np.ndarray | None = None
+    distortion: dict | None = None
 
     @property
     def crb_std(self) -> dict[str, float]:
@@ -205,6 +209,7 @@ class FitResult:
                 "description": COST_DESCRIPTIONS.get(self.cost_key, self.cost_key),
                 "note": self.cost_note,
             },
+            "distortion": self.distortion,
             "crb": {"names": list(self.free),
                     "matrix": _nums(self.crb if self.crb is not None
                                     else np.full((len(self.free),) * 2, np.nan))},

@@ -177,6 +177,13 @@ class SMLProblem(_Problem):
             C = np.einsum("fii->fi", C)[:, :, None] * np.eye(C.shape[-1])
         return C
 
+    def covariance_derivative(self, Gv: np.ndarray, dGv: np.ndarray) -> np.ndarray:
+        """Derivatives of :meth:`covariance` along ``dGv`` (n, m, F); shape (n, F, m, m)."""
+        dC = self.spectra.cov_derivative(Gv, dGv, self.key)
+        if self.diagonal:
+            dC = np.einsum("nfii->nfi", dC)[..., None] * np.eye(dC.shape[-1])
+        return dC
+
     def fix_weights(self, p) -> np.ndarray:
         """Freeze the weights at parameters ``p``; returns their covariance (F, m, m)."""
         C = self.covariance(self.model(p))
@@ -199,9 +206,7 @@ class SMLProblem(_Problem):
         dG = self.sensitivity(p, self.free)  # (n, m, F)
         Gv = self.model(p)
         C = self.covariance(Gv)
-        dC = self.spectra.cov_derivative(Gv, dG, self.key)
-        if self.diagonal:
-            dC = np.einsum("nfii->nfi", dC)[..., None] * np.eye(C.shape[-1])
+        dC = self.covariance_derivative(Gv, dG)
         Linv = np.linalg.inv(np.linalg.cholesky(C))  # (F, m, m)
         r = np.einsum("fij,jf->fi", Linv, self.G_hat - Gv)  # (F, m)
         X = Linv @ dC @ np.conj(np.swapaxes(Linv, -1, -2))  # L^-1 dC L^-H, (n, F, m, m)

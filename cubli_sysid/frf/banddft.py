@@ -29,9 +29,18 @@ import numpy as np
 #: Below this record length the record's own FFT is used.
 MIN_LENGTH = 4096
 
-#: Samples of the subsequences :func:`period_record_bins` transforms at a time (a block
-#: of subsequences stays in the processor's cache and bounds the temporaries to a few MB).
+#: Samples of the subsequences :func:`period_record_bins` combines at a time (their
+#: spectra at the wanted bins, a few MB at most).
 BLOCK_SAMPLES = 1 << 18
+
+#: Samples of the subsequences :func:`period_record_bins` transforms at a time: their
+#: temporaries (transposed samples and whole FFTs, about 1 MB each) stay well below
+#: the signal's own size, so the allocator reuses the memory they free instead of
+#: returning it to the system and faulting it in again for the next block (with 2 MB
+#: temporaries, about 0.3 s of system time of the 1.7 s of ``estimate --transient skip``
+#: on the 647 MiB log of ``benchmarks/bench_estimate_hdf5.py``). The sums over the
+#: subsequences stay grouped by :data:`BLOCK_SAMPLES`, so the results do not depend on it.
+FFT_BLOCK_SAMPLES = 1 << 17
 
 
 def _smooth(n: int, primes: tuple[int, ...] = (2, 3, 5, 7)) -> bool:
@@ -116,10 +125,11 @@ def period_split(N: int, periods: int, record_periods: int, top_period: int,
 
 
 def period_record_bins(x: np.ndarray, N: int, period_bins: np.ndarray,
-                       record_bins: np.ndarray, record_from: int = 0,
+                       record_bins: np.ndarray, record_from: int = 0, period_from: int = 0,
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """The DFT of every period of ``x`` at ``period_bins`` and of the record of periods
-    ``record_from, ...`` at ``record_bins``, from one pass over the samples.
+    """The DFT of the periods ``period_from, ...`` of ``x`` at ``period_bins`` and of the
+    record of periods ``record_from, ...`` at ``record_bins``, from one pass over the
+    samples.
 
     With ``N = B Q`` and ``t = d Q + q``, the ``Q`` subsequences ``x[q::Q]`` are made once
     (one transposition of the samples). A period's DFT at bin ``k <= B / 2`` is
@@ -143,11 +153,13 @@ def period_record_bins(x: np.ndarray, N: int, period_bins: np.ndarray,
         Bins ``0 <= m <= L // 2`` of the record of periods ``record_from`` to ``P - 1``.
     record_from : int
         First period of the record.
+    period_from : int
+        First period whose spectrum is returned (the earlier ones are not transformed).
 
     Returns
     -------
-    Xp : ndarray, shape (..., P, K), complex
-        ``numpy.fft.rfft(x.reshape(..., P, N), axis=-1)[..., period_bins]``.
+    Xp : ndarray, shape (..., P - period_from, K), complex
+        ``numpy.fft.rfft(x.reshape(..., P, N), axis=-1)[..., period_from:, period_bins]``.
     Xr : ndarray, shape ``x.shape[:-1] + record_bins.shape``, complex
         ``numpy.fft.rfft(x[..., record_from * N:], axis=-1)[..., record_bins]``.
     Both equal those FFTs to rounding (``tests/test_perf_paths.py``).
@@ -157,28 +169,38 @@ def period_record_bins(x: np.ndarray, N: int, period_bins: np.ndarray,
     mb = np.asarray(record_bins, dtype=np.int64)
     lead, L = x.shape[:-1], x.shape[-1]
     P = L // N
-    if P * N != L or not 0 <= record_from < P:
+    if P * N != L or not 0 <= record_from < P or not 0 <= period_from < P:
         raise ValueError(f"{L} samples are not whole periods of {N} from period "
-                         f"{record_from}")
-    Pr = P - record_from
+                         f"{max(record_from, period_from)}")
+    Pr, Pp = P - record_from, P - period_from
     Q = period_split(N, P, Pr, int(kb.max(initial=0)), int(mb.max(initial=0)))
     if Q is None or not kb.size or not mb.size:
-        Xp = np.fft.rfft(x.reshape(lead + (P, N)), axis=-1)[..., kb]
+        # (all the periods in one FFT call: the values do not depend on period_from)
+        Xp = np.fft.rfft(x.reshape(lead + (P, N)), axis=-1)[..., period_from:, kb]
         return Xp, dft_bins(x[..., record_from * N:], mb)
     B = N // Q
     klo, khi, lo, hi = int(kb.min()), int(kb.max()), int(mb.min()), int(mb.max())
     twp = _twiddles(N, Q, klo, khi)  # (Q, K): a period's twiddles
     twr = _twiddles(Pr * N, Q, lo, hi)  # (Q, M)
-    Xp = np.zeros(lead + (P, khi - klo + 1), dtype=complex)
+    Xp = np.zeros(lead + (Pp, khi - klo + 1), dtype=complex)
     Xr = np.zeros(lead + (hi - lo + 1,), dtype=complex)
     sub = x.reshape(lead + (P * B, Q))
-    step = max(1, min(Q, BLOCK_SAMPLES * Q // max(L * int(np.prod(lead)), 1)))
+    per_q = max(L * int(np.prod(lead)) // Q, 1)  # samples of one subsequence (all rows)
+    step = max(1, min(Q, BLOCK_SAMPLES // per_q))
+    fft_step = max(1, min(step, FFT_BLOCK_SAMPLES // per_q))
+    Yp = np.empty(lead + (min(step, Q), Pp, khi - klo + 1), dtype=complex)
+    Y = np.empty(lead + (min(step, Q), hi - lo + 1), dtype=complex)
     for q0 in range(0, Q, step):  # a block of subsequences at a time (cache, memory)
         q1 = min(Q, q0 + step)
-        # G[..., q, d] = x[..., d Q + q] for q0 <= q < q1, contiguous along d
-        G = np.ascontiguousarray(np.swapaxes(sub[..., q0:q1], -1, -2))
-        Yp = np.fft.rfft(G.reshape(G.shape[:-1] + (P, B)), axis=-1)[..., klo:khi + 1]
-        Xp += np.einsum("...qpk,qk->...pk", Yp, twp[q0:q1])
-        Y = np.fft.rfft(G[..., record_from * B:], axis=-1)[..., lo:hi + 1]
-        Xr += np.einsum("...qk,qk->...k", Y, twr[q0:q1])
+        for a in range(q0, q1, fft_step):  # transformed a few subsequences at a time
+            b = min(q1, a + fft_step)
+            # G[..., q, d] = x[..., d Q + q] for a <= q < b, contiguous along d
+            G = np.ascontiguousarray(np.swapaxes(sub[..., a:b], -1, -2))
+            Gp = G[..., period_from * B:]
+            Yp[..., a - q0:b - q0, :, :] = np.fft.rfft(
+                Gp.reshape(Gp.shape[:-1] + (Pp, B)), axis=-1)[..., klo:khi + 1]
+            Y[..., a - q0:b - q0, :] = np.fft.rfft(G[..., record_from * B:],
+                                                   axis=-1)[..., lo:hi + 1]
+        Xp += np.einsum("...qpk,qk->...pk", Yp[..., :q1 - q0, :, :], twp[q0:q1])
+        Xr += np.einsum("...qk,qk->...k", Y[..., :q1 - q0, :], twr[q0:q1])
     return Xp[..., kb - klo], Xr[..., mb - lo]

@@ -217,15 +217,19 @@ def _signal_spectra(design: Design, realization: Mapping[str, np.ndarray], s: st
     from cubli_sysid.frf.banddft import period_record_bins
 
     with np.errstate(invalid="ignore", over="ignore"):  # a non-finite sample: refused below
+        # the kept periods' spectra only (the transient periods' are not used)
         if setup is not None:
-            Xp, Xr = period_record_bins(x[:need], N, bins, setup.record_bins, record_from)
+            Xp, Xr = period_record_bins(x[:need], N, bins, setup.record_bins, record_from,
+                                        period_from=Pt)
             Xc, Xn = setup.split(Xr)
         else:
-            Xp = np.fft.rfft(x[:need].reshape(Pt + P, N), axis=-1)[:, bins]
+            Xp = np.fft.rfft(x[:need].reshape(Pt + P, N), axis=-1)[Pt:, bins]
             Xc = Xn = None
-    if not np.all(np.isfinite(Xp)):
+        # the transient periods' samples, proved finite by one sum (the spectra skip them)
+        finite = np.all(np.isfinite(Xp)) and (Pt == 0 or np.isfinite(x[:Pt * N].sum()))
+    if not finite:
         _refuse_nonfinite(realization, s, index, need)
-    return Xp[Pt:] * (2.0 / N), Xc, Xn
+    return Xp * (2.0 / N), Xc, Xn
 
 
 def _refuse_nonfinite(realization: Mapping[str, np.ndarray], s: str, index: int,
@@ -362,15 +366,48 @@ def frf_from_spectra(
     if not Z or any(z.ndim != 3 or z.shape != Z[0].shape for z in Z):
         raise CubliError("the realizations' spectra must all have the shape "
                          "(periods, 1 + outputs, lines)")
-    R, (P, nz, F) = len(Z), Z[0].shape
+    stats = [period_scatter(z) for z in Z]  # realization by realization
+    return frf_from_period_stats(stats, Z[0].shape[0], fs, N, lines, outputs, input=input,
+                                 quality=quality)
+
+
+def period_scatter(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """The period mean ``Z^[r]`` (1 + ny, F) of one realization's aligned spectra ``Z``
+    (P, 1 + ny, F) and its noise covariance ``C^[r]`` (F, 1 + ny, 1 + ny) of eq. (27)
+    (None for a single period): what :func:`frf_from_period_stats` needs of it."""
+    Z = np.asarray(Z, dtype=complex)
+    P = Z.shape[0]
+    m = Z.mean(axis=0)
+    if P < 2:
+        return m, None
+    dp = Z - m
+    return m, np.einsum("paf,pbf->fab", dp, np.conj(dp)) / (P * (P - 1))
+
+
+def frf_from_period_stats(
+    stats: Sequence[tuple[np.ndarray, np.ndarray | None]],
+    periods: int,
+    fs: float,
+    N: int,
+    lines: np.ndarray,
+    outputs: Sequence[str],
+    input: str = "u",
+    quality: dict | None = None,
+) -> FRFData:
+    """:func:`frf_from_spectra` from each realization's :func:`period_scatter` (so that
+    a stream keeps two small arrays of a realization, not its periods' spectra)."""
+    P = int(periods)
     if P < 2:
         raise CubliError(f"{P} period per realization: the noise variance (27) needs at "
                          "least 2 periods (too few periods)")
-    Zr = np.stack([z.mean(axis=0) for z in Z])  # (R, nz, F)
+    if not stats:
+        raise CubliError("no realizations to estimate from")
+    R = len(stats)
+    Zr = np.stack([m for m, _c in stats])  # (R, nz, F)
+    nz, F = Zr.shape[1:]
     C_n = np.zeros((F, nz, nz), dtype=complex)
-    for r in range(R):  # realization by realization: no scatter array of Z's size
-        dp = Z[r] - Zr[r]
-        C_n += np.einsum("paf,pbf->fab", dp, np.conj(dp)) / (P * (P - 1))  # C^[r]
+    for _m, c in stats:
+        C_n += c  # C^[r]
     C_n /= R**2
     return frf_from_means(Zr, C_n, fs, N, lines, outputs, periods=P, input=input,
                           quality=quality)

@@ -42,9 +42,9 @@ def _schema(path: Path) -> str:
 
     from cubli_sysid.io.h5safe import heaps_ok
 
-    if not heaps_ok(path):
-        return ""
-    try:
+    try:  # (not HDF5, e.g. an MCAP log: no scan of its bytes for heaps)
+        if not h5py.is_hdf5(str(path)) or not heaps_ok(path):
+            return ""
         with h5py.File(path, "r") as fh:
             s = fh.attrs.get("schema", b"")
             return s.decode() if isinstance(s, bytes) else str(s)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,15 +41,24 @@ class Segment:
 PIECE = 1 << 16
 
 
-def _circ_phase(times: Iterable[np.ndarray], T: float) -> float:
+def _circ_phase(times: Iterable[np.ndarray | int], T: float) -> float:
     """Circular mean of ``t mod T`` over the arrays ``times`` (grid phase of stamped
     samples) [s], summed piece by piece (no complex array of the whole log); ``times`` may
-    be a generator (one array at a time)."""
+    be a generator (one array at a time). An int in ``times`` stands for the same times as
+    its earlier array number that int: that array's piece sums are added again, in the
+    same order (the same sum as transforming its copy)."""
     z, n = 0j, 0
+    sums: list[tuple[list, int]] = []
     for t in times:
-        for a in range(0, t.size, PIECE):
-            z += np.exp((2j * np.pi / T) * t[a:a + PIECE]).sum()
-        n += t.size
+        if isinstance(t, (int, np.integer)):
+            got = sums[int(t)]
+        else:
+            got = ([np.exp((2j * np.pi / T) * t[a:a + PIECE]).sum()
+                    for a in range(0, t.size, PIECE)], t.size)
+        sums.append(got)
+        for piece in got[0]:
+            z += piece
+        n += got[1]
     return float(np.angle(z / max(n, 1)) / (2 * np.pi) * T) % T
 
 
@@ -196,8 +205,10 @@ def _check_signals(raw: Mapping[str, RawSignal], fs: float, source: str) -> None
                              f"{int(bad.sum())} NaN/inf sample(s), first at "
                              f"{(r.t_ns[bad][0] - r.t_ns.min()) * 1e-9:.3f} s after its first "
                              "sample")
-    for s in names:  # a log at another rate would otherwise show as drops or duplicates
+    for i, s in enumerate(names):  # another rate would otherwise show as drops or duplicates
         t = raw[s].t_ns
+        if any(np.array_equal(t, raw[u].t_ns) for u in names[:i]):
+            continue  # the same stamps as a signal checked already: the same rate
         if t.size > 1 and bool(np.all(t[1:] >= t[:-1])):  # in order: no sorted copy
             d = np.diff(t)
             dt = d[d != 0] * 1e-9  # (the steps between distinct times, as below)
@@ -234,8 +245,12 @@ class _SortedLog:
         t_ref = min(int(raw[s].t_ns.min()) for s in raw)
         order: dict[str, np.ndarray | None] = {}
         for s in raw:
-            tt = (raw[s].t_ns - t_ref) * 1e-9
-            in_order = tt.size < 2 or bool(np.all(tt[1:] >= tt[:-1]))
+            t = raw[s].t_ns  # (stamps in order: their times [s] are, monotone in them)
+            if t.size < 2 or bool(np.all(t[1:] >= t[:-1])):
+                order[s] = None
+                continue
+            tt = (t - t_ref) * 1e-9
+            in_order = bool(np.all(tt[1:] >= tt[:-1]))
             order[s] = None if in_order else np.argsort(tt, kind="stable")
         return cls(raw, t_ref, order)
 
@@ -265,6 +280,15 @@ class _SortedLog:
         o = self.order[s]
         at = np.asarray(idx, dtype=np.intp)
         return (self.raw[s].t_ns[at if o is None else o[at]] - self.t_ref) * 1e-9
+
+    def same_times(self, s: str, u: str, span_s: tuple[int, int], span_u: tuple[int, int]
+                   ) -> bool:
+        """Whether samples ``span_s`` of ``s`` and ``span_u`` of ``u`` have the same times
+        (equal stamps in time order: :meth:`times` gives them the same numbers)."""
+        if span_s[1] - span_s[0] != span_u[1] - span_u[0]:
+            return False
+        a, b = (self._sorted(self.raw[x].t_ns, x, sp) for x, sp in ((s, span_s), (u, span_u)))
+        return bool(np.array_equal(a, b))
 
     def span(self, s: str, a: float, b: float) -> tuple[int, int]:
         """The samples of ``s`` (in time order) with ``a < t <= b``: ``(i0, i1)``."""
@@ -318,8 +342,8 @@ def _segment_grid(log: _SortedLog, spans: dict[str, tuple[int, int]], T: float
     when no signal has a header stamp (:func:`_headerless_phase`)."""
     names = list(spans)
     stamped = [s for s in names if not log.raw[s].headerless]
-    if stamped:  # one signal's times at a time
-        phase = _circ_phase((log.times(s, spans[s]) for s in stamped), T)
+    if stamped:  # one signal's times at a time; stamps equal to an earlier's not again
+        phase = _circ_phase(_stamped_times(log, stamped, spans), T)
     else:
         phase = _headerless_phase([log.times(s, spans[s]) for s in names], T)
     lo, hi = -(1 << 62), 1 << 62
@@ -328,6 +352,16 @@ def _segment_grid(log: _SortedLog, spans: dict[str, tuple[int, int]], T: float
         ends = _grid_index(t, phase, T, log.raw[s].headerless)
         lo, hi = max(lo, int(ends[0])), min(hi, int(ends[1]))
     return phase, lo, hi
+
+
+def _stamped_times(log: _SortedLog, names: list[str], spans: dict[str, tuple[int, int]]
+                   ) -> Iterator[np.ndarray | int]:
+    """The times of each signal ``names`` over its span (:meth:`_SortedLog.times`), one at
+    a time; for a signal with the same stamps as an earlier one, that one's number."""
+    for i, s in enumerate(names):
+        same = next((j for j, u in enumerate(names[:i])
+                     if log.same_times(s, u, spans[s], spans[u])), None)
+        yield log.times(s, spans[s]) if same is None else same
 
 
 def _segment_index(log: _SortedLog, s: str, span: tuple[int, int], phase: float, T: float,
@@ -457,7 +491,7 @@ def _check_tolerance(facts: dict, s: str, topic: str, max_dropped: int, source: 
 def _segment_source(r: RawSignal, fidx: np.ndarray | None, source: str) -> str:
     """The file name(s) a segment's samples of signal ``r`` (file indices ``fidx``) came
     from."""
-    if fidx is not None and r.files:
-        used = np.unique(fidx)
+    if fidx is not None and r.files:  # (of one file: index 0, no pass over the samples)
+        used = [0] if len(r.files) == 1 and fidx.size else np.unique(fidx)
         return ", ".join(r.files[i] for i in used)
     return source

@@ -197,22 +197,22 @@ def read_array(
     ds = safe_child(group, name, h5py.Dataset, required=required)
     if ds is None:
         return None
-    where = _where(ds)
+    # (the dataset's name for the messages is made only for an error: it costs HDF5 calls)
     if ndim is not None and ds.ndim != ndim:
-        raise CubliError(f"{where}: expected {ndim}-D data, got shape {ds.shape}")
+        raise CubliError(f"{_where(ds)}: expected {ndim}-D data, got shape {ds.shape}")
     if shape is not None:
         for want, got in zip(shape, ds.shape, strict=False):
             if want is not None and want != got:
-                raise CubliError(f"{where}: expected shape {tuple(shape)}, got {ds.shape}")
+                raise CubliError(f"{_where(ds)}: expected shape {tuple(shape)}, got {ds.shape}")
     if ds.size > max_elements:
-        raise CubliError(f"{where}: {ds.size} elements is more than this tool reads")
+        raise CubliError(f"{_where(ds)}: {ds.size} elements is more than this tool reads")
     dk = ds.dtype.kind
     ok = {"f": "fiu", "c": "cfiu", "i": "iu"}[kind]
     if dk not in ok or ds.dtype.names is not None and kind != "c":
         if kind == "c" and ds.dtype.names is not None and set(ds.dtype.names) >= {"r", "i"}:
             pass  # compound complex (h5py default for complex writes it natively anyway)
         else:
-            raise CubliError(f"{where}: expected {'numeric' if kind != 'c' else 'complex'} "
+            raise CubliError(f"{_where(ds)}: expected {'numeric' if kind != 'c' else 'complex'} "
                              f"data, got dtype {ds.dtype}")
     data = ds[()]
     if kind == "f":

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cubli_sysid.io.mcap_records import gather
+from cubli_sysid.io.mcap_records import byte_rows, gather
 
 PRIMITIVE_SIZES = {
     "bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
@@ -365,23 +365,15 @@ class _Layout:
     length prefixes (strings, sequences) it reads: a message of the same length with the
     same values at the same prefix offsets is walked exactly alike, so its fields are at
     the same offsets. ``checks``: (offset, type, value) of each prefix the walk read.
+    ``reads``: per plan, where its value and its stamp are (:func:`_plan_reads`);
+    ``width``: bytes from a message's CDR origin to the end of the last prefix or field
+    read.
     """
 
     length: int
     checks: tuple[tuple[int, str, int], ...]
-    found: dict
-    complex_found: dict
-
-
-class _Fixed:
-    """A walker's results (``found``, ``complex_found``) at a layout's offsets, for ``m``
-    messages of that layout."""
-
-    def __init__(self, layout: _Layout, m: int) -> None:
-        self.found = {k: (t, np.full(m, p, np.int64), None)
-                      for k, (t, p) in layout.found.items()}
-        self.complex_found = {k: (md, np.full(m, p, np.int64), None)
-                              for k, (md, p) in layout.complex_found.items()}
+    reads: tuple[tuple[Any, Any], ...]
+    width: int
 
 
 #: Layouts learnt per channel (distinct string lengths, sequence sizes); messages of no
@@ -390,32 +382,161 @@ MAX_LAYOUTS = 8
 
 
 def _learn(buf: np.ndarray, origin: int, end: int, defs: dict, schema_name: str,
-           targets: list[tuple], order: str) -> _Layout:
+           plans: Sequence[tuple], order: str) -> _Layout:
     """The layout of the message at ``origin`` (Unsupported as the walk raises it)."""
     rec = _Recorder(buf, np.array([origin]), np.array([end]), order)
-    w = _Walker(defs, rec, targets)
+    w = _Walker(defs, rec, _targets(plans))
     last = w.walk(defs[schema_name], np.zeros(1, dtype=np.int64), None, ())
     if origin + int(last[0]) > end:
         raise Unsupported("message shorter than its schema")
     for _t, _p, mask in [*w.found.values(), *w.complex_found.values()]:
         if mask is not None and not bool(mask[0]):
             raise Unsupported("field not present in every message")
-    return _Layout(end - origin, tuple(rec.log),
-                   {k: (t, int(p[0])) for k, (t, p, _m) in w.found.items()},
-                   {k: (md, int(p[0])) for k, (md, p, _m) in w.complex_found.items()})
+    reads = _plan_reads(rec, w, defs, plans)  # (a stamp record's prefixes join the checks)
+    ends = [off + PRIMITIVE_SIZES[typ] for off, typ, _v in rec.log]
+    for val, stamp in reads:
+        for spec in (val, *((stamp[1:3], stamp[3:]) if isinstance(stamp, tuple) else ())):
+            if isinstance(spec, tuple) and len(spec) == 2:
+                ends.append(spec[1] + PRIMITIVE_SIZES[spec[0]])
+    return _Layout(end - origin, tuple(rec.log), reads, max(ends, default=1))
+
+
+def _plan_reads(rec: _Recorder, w: _Walker, defs: dict, plans: Sequence[tuple]
+                ) -> tuple[tuple[Any, Any], ...]:
+    """Per plan ``(value, stamp)`` of a one-message walk, as :func:`_evaluate` reads them:
+    the value ``(type, offset)``; the stamp None (log time), ``("s", type, offset)`` (a
+    number of seconds) or ``("ns", sec type, offset, ns type, offset)`` (a time record).
+    Where :func:`_evaluate` would raise, the reason (a str) instead: raised when a message
+    of the layout is read."""
+    size = int(rec.end[0] - rec.origin[0])
+
+    def at(found: tuple) -> tuple[str, int] | str:
+        typ, pos, _mask = found
+        off = int(pos[0])
+        return (typ, off) if off + PRIMITIVE_SIZES[typ] <= size else \
+            "read past the end of a message"
+
+    out = []
+    for k, (_fpath, spath) in enumerate(plans):
+        val = at(w.found[2 * k]) if 2 * k in w.found else "field is not a primitive number"
+        if isinstance(val, tuple) and val[0] == "bool":
+            val = "bool field"
+        if spath is None:
+            stamp: Any = None
+        elif 2 * k + 1 in w.found:
+            stamp = at(w.found[2 * k + 1])
+            stamp = stamp if isinstance(stamp, str) or stamp[0] != "bool" else "bool field"
+            stamp = stamp if isinstance(stamp, str) else ("s", *stamp)
+        elif 2 * k + 1 in w.complex_found:
+            try:
+                stamp = _record_reads(rec, defs, *w.complex_found[2 * k + 1][:2], at)
+            except Unsupported as exc:
+                stamp = str(exc)
+        else:
+            stamp = "stamp field not found"
+        out.append((val, stamp))
+    return tuple(out)
+
+
+def _record_reads(rec: _Recorder, defs: dict, md: Any, pos: np.ndarray, at: Any) -> Any:
+    """``("ns", sec type, offset, ns type, offset)`` of a time record at ``pos`` of a
+    one-message walk (:func:`_stamp_ns`'s sub-walk), or the reason it would refuse."""
+    names = [f.name for f in md.fields]
+    ns_key = "nanosec" if "nanosec" in names else ("nsec" if "nsec" in names else None)
+    if "sec" not in names or ns_key is None:
+        return "stamp record without sec/nanosec"
+    sub = _Walker(defs, rec, [("sec",), (ns_key,)])
+    sub.walk(md, pos, None, ())
+    got = []
+    for k in (0, 1):
+        if k not in sub.found or sub.found[k][0] not in _INTEGER:
+            return "non-integer stamp fields"
+        got.append(at(sub.found[k]))
+    bad = [g for g in got if isinstance(g, str)]
+    return bad[0] if bad else ("ns", *got[0], *got[1])
+
+
+#: A layout whose prefixes and fields all lie in a message's first this many bytes has
+#: those bytes of each message copied out at once (:class:`_Columns`).
+ROW_BYTES = 256
+
+
+class _Columns:
+    """The values at fixed CDR offsets of messages ``origin`` (a layout's): from their first
+    ``width`` bytes copied out as rows in one gather (``width <= ROW_BYTES``), or gathered
+    from ``buf`` field by field. Given ``rows`` (C-contiguous) hold a message's CDR offset
+    0 at their byte ``base`` (:func:`decode_cdr` passes rows from the CDR header on)."""
+
+    def __init__(self, buf: np.ndarray, origin: np.ndarray, width: int, order: str,
+                 rows: np.ndarray | None = None, base: int = 0) -> None:
+        self.buf, self.origin, self.width, self.order = buf, origin, width, order
+        if rows is None and width <= ROW_BYTES:
+            rows, base = byte_rows(buf, origin, width), 0
+        self.rows, self.base = rows, base
+
+    def __call__(self, off: int, typ: str) -> np.ndarray:
+        """The ``typ`` at CDR offset ``off`` of every message (a view: copy to keep)."""
+        dt = self.order + _DTYPES[typ]
+        if self.rows is None:
+            return gather(self.buf, self.origin + off, dt)
+        return np.ndarray((self.rows.shape[0],), dt, self.rows, self.base + off,
+                          (self.rows.shape[1],))
+
+    def subset(self, ok: np.ndarray) -> _Columns:
+        """The columns of the messages ``ok`` (a boolean mask)."""
+        return _Columns(self.buf, self.origin[ok], self.width, self.order,
+                        None if self.rows is None else self.rows[ok], self.base)
 
 
 def _matching(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lay: _Layout,
-              order: str) -> np.ndarray:
-    """Which messages share the layout ``lay`` (same length, same prefixes)."""
+              order: str, head_rows: np.ndarray | None = None
+              ) -> tuple[np.ndarray, _Columns | None]:
+    """Which messages share the layout ``lay`` (same length, same prefixes), and their
+    columns (None if none does). ``head_rows``: every message's bytes from its CDR header
+    on (4 + ``lay.width`` of them, :func:`byte_rows`), read already."""
     ok = end - origin == lay.length
+    if not ok.any():
+        return ok, None
+    if head_rows is not None:  # (the others' rows hold other bytes: masked by ok below)
+        cols = _Columns(buf, origin, lay.width, order, head_rows, 4)
+    else:  # the others read where the first of the layout is (whole in the buffer)
+        cols = _Columns(buf, origin if ok.all() else
+                        np.where(ok, origin, origin[ok.argmax()]), lay.width, order)
     for off, typ, value in lay.checks:
-        if not ok.any():
-            break
-        at = np.where(ok, origin + off, origin)
-        ok &= gather(buf, np.minimum(at, buf.size - PRIMITIVE_SIZES[typ]),
-                     order + _DTYPES[typ]) == value
-    return ok
+        ok &= cols(off, typ) == value
+    return ok, cols
+
+
+def _read_fixed(cols: _Columns, lt: np.ndarray, lay: _Layout) -> list[tuple]:
+    """``(t_ns, values)`` per plan of the messages of ``cols`` (of the layout ``lay``): the
+    values of :func:`_evaluate` over the walk, read at the layout's offsets."""
+    res = []
+    times: dict = {}  # (plans of one stamp read it once)
+    for val, stamp in lay.reads:
+        for why in (val, stamp):
+            if isinstance(why, str):
+                raise Unsupported(why)
+        v = cols(val[1], val[0]).astype(np.float64)
+        if stamp in times:
+            t = times[stamp].copy()  # (no array shared between two signals)
+        elif stamp is None:
+            t = lt.astype(np.int64)
+        elif stamp[0] == "s":  # a number [s]: int(round(float(v) * 1e9))
+            x = cols(stamp[2], stamp[1]).astype(np.float64) * 1e9
+            if not np.all(np.abs(x) < _INT64_LIMIT):  # NaN, inf or beyond int64 ns
+                raise Unsupported("stamp out of range")
+            t = np.rint(x).astype(np.int64)
+        else:
+            sec, ns = cols(stamp[2], stamp[1]), cols(stamp[4], stamp[3])
+            if max(PRIMITIVE_SIZES[stamp[1]], PRIMITIVE_SIZES[stamp[3]]) > 4:
+                total = sec.astype(np.float64) * 1e9 + ns.astype(np.float64)
+                if not np.all(np.abs(total) < _INT64_LIMIT):
+                    raise Unsupported("stamp out of range")
+            # (32-bit sec and ns: |sec| 1e9 + ns < 2.2e18, always within int64)
+            t = sec.astype(np.int64) * 1_000_000_000 + ns.astype(np.int64)
+        times[stamp] = t
+        res.append((t, v))
+    return res
 
 
 def _evaluate(batch: _Batch, w: Any, lt: np.ndarray, defs: dict,
@@ -431,44 +552,59 @@ def _evaluate(batch: _Batch, w: Any, lt: np.ndarray, defs: dict,
     return res
 
 
-def _decode_order(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lt: np.ndarray,
-                  defs: dict, schema_name: str, plans: Sequence[tuple], order: str,
-                  layouts: list | None) -> list[tuple]:
-    """The messages of one byte order: those of a known (or newly learnt) layout read at
-    its offsets, the rest walked field by field."""
+def _targets(plans: Sequence[tuple]) -> list[tuple]:
+    """The walker's targets of ``plans``: field ``2 k`` and stamp ``2 k + 1`` of plan k."""
     targets: list[tuple] = []
     for fpath, spath in plans:
         targets.append(tuple(fpath))
         targets.append(tuple(spath) if spath is not None else ("\0log_time",))
+    return targets
+
+
+def _decode_order(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lt: np.ndarray,
+                  defs: dict, schema_name: str, plans: Sequence[tuple], order: str,
+                  layouts: list | None, head_rows: np.ndarray | None = None) -> list[tuple]:
+    """The messages of one byte order: those of a known (or newly learnt) layout read at
+    its offsets, the rest walked field by field. ``head_rows``: the messages' rows for
+    the first layout (:func:`_matching`)."""
     n = origin.size
-    out = [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in plans]
+    out = None
     rest = np.arange(n)
     if layouts is not None:
         k = 0
         while rest.size and k < MAX_LAYOUTS:
             if k == len(layouts):  # learn the layout of the first message left
                 layouts.append(_learn(buf, int(origin[rest[0]]), int(end[rest[0]]), defs,
-                                      schema_name, targets, order))
-            ok = _matching(buf, origin[rest], end[rest], layouts[k], order)
+                                      schema_name, plans, order))
+            whole = rest.size == n
+            ok, cols = _matching(buf, origin if whole else origin[rest],
+                                 end if whole else end[rest], layouts[k], order,
+                                 head_rows if k == 0 else None)
             k += 1
-            if not ok.any():
+            if cols is None or not ok.any():
                 continue
+            if whole and ok.all():  # the usual case: every message of one layout
+                return _read_fixed(cols, lt, layouts[k - 1])
             idx = rest[ok]
-            batch = _Batch(buf, origin[idx], end[idx], order)
-            got = _evaluate(batch, _Fixed(layouts[k - 1], idx.size), lt[idx], defs, plans)
+            got = _read_fixed(cols.subset(ok), lt[idx], layouts[k - 1])
+            out = out or [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in plans]
             for (t, v), (t2, v2) in zip(out, got, strict=True):
                 t[idx], v[idx] = t2, v2
             rest = rest[~ok]
     if rest.size:
         batch = _Batch(buf, origin[rest], end[rest], order)
-        w = _Walker(defs, batch, targets)
+        w = _Walker(defs, batch, _targets(plans))
         last = w.walk(defs[schema_name], np.zeros(rest.size, dtype=np.int64), None, ())
         if np.any(batch.origin + last > batch.end):
             raise Unsupported("message shorter than its schema")
         got = _evaluate(batch, w, lt[rest], defs, plans)
+        if rest.size == n:
+            return got
+        out = out or [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in plans]
         for (t, v), (t2, v2) in zip(out, got, strict=True):
             t[rest], v[rest] = t2, v2
-    return out
+    return out if out is not None else [(np.empty(0, np.int64), np.empty(0, np.float64))
+                                        for _ in plans]
 
 
 def decode_cdr(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: np.ndarray,
@@ -486,19 +622,32 @@ def decode_cdr(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: np
     n = start.size
     if np.any(end - start < 4):
         raise Unsupported("message shorter than a CDR header")
-    kind = buf[start + 1]
-    if np.any(buf[start] != 0) or np.any(kind > 1):
+    plan_key = tuple((tuple(f), None if s is None else tuple(s)) for f, s in plans)
+    first = None if layouts is None else layouts.get(("<", plan_key))
+    rows = None
+    if n and first and first[0].width <= ROW_BYTES:  # a little-endian layout known
+        # the header and the first layout's bytes of every message in one gather
+        rows = byte_rows(buf, start, 4 + first[0].width)
+    # representation identifier: 00 01 little-endian CDR, 00 00 big-endian
+    rep = (gather(buf, start, "<u2") if rows is None else
+           np.ndarray((n,), "<u2", rows, 0, (rows.shape[1],))) if n else np.empty(0, np.uint16)
+    if np.any(rep & 0xFEFF):
         raise Unsupported("not plain CDR")
-    out = [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in plans]
-    for order, code in (("<", 1), (">", 0)):
-        sel = kind == code
-        if not np.any(sel):
+    little = rep.astype(bool)
+    out = None
+    for order, sel in (("<", little), (">", ~little)):
+        whole = bool(sel.all())
+        if not whole and not sel.any():
             continue
-        idx = np.flatnonzero(sel)
-        known = None if layouts is None else layouts.setdefault(
-            (order, tuple((tuple(f), None if s is None else tuple(s)) for f, s in plans)), [])
+        idx = None if whole else np.flatnonzero(sel)
+        known = None if layouts is None else layouts.setdefault((order, plan_key), [])
+        if whole:  # one byte order (the usual case)
+            return _decode_order(buf, start + 4, end, log_time, defs, schema_name, plans,
+                                 order, known, rows if order == "<" else None)
         got = _decode_order(buf, start[idx] + 4, end[idx], log_time[idx], defs, schema_name,
                             plans, order, known)
+        out = out or [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in plans]
         for (t, v), (t2, v2) in zip(out, got, strict=True):
             t[idx], v[idx] = t2, v2
-    return out
+    return out if out is not None else [(np.empty(0, np.int64), np.empty(0, np.float64))
+                                        for _ in plans]

@@ -43,9 +43,10 @@ ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 JSON_TEMPLATES = 8
 #: JSON messages in a file from which the compiled decoder (:mod:`cubli_sysid.io.mcap_json`,
 #: numba) is used; below, the numpy one (:mod:`cubli_sysid.io.mcap_json_numpy`), because
-#: loading numba costs about 0.45 s of CPU once per process and the compiled pass saves
-#: about 1.3 us per message (both measured, whole processes; the same values).
-JSON_COMPILED_MIN = 350_000
+#: loading numba costs about 0.5 s of CPU once per process and the compiled pass saves
+#: about 0.37 us per message (0.30 against 0.66 us; measured on the benchmark's JSON log,
+#: the same values): the crossover is near 1.4 million messages.
+JSON_COMPILED_MIN = 1_400_000
 
 
 class NotFast(Exception):
@@ -176,6 +177,8 @@ class BlockDecoder:
         self.defs: dict[int, Any] = {}
         #: message layouts learnt per schema (:func:`cubli_sysid.io.mcap_cdr.decode_cdr`)
         self.layouts: dict[tuple, dict] = {}
+        #: CDR read plans per (schema id, schema name, topic) (:meth:`_cdr_plans`)
+        self.plans: dict[tuple, list] = {}
         self.auto_log_time: dict[str, bool] = {}
         #: JSON messages the file is expected to hold (summary statistics, else a bound
         #: from its size); chooses the JSON decoder (:data:`JSON_COMPILED_MIN`)
@@ -190,18 +193,22 @@ class BlockDecoder:
 
     def __call__(self, block: Block) -> None:
         chan = block.fields["channel"]
+        present = np.flatnonzero(np.bincount(chan)).tolist()  # the block's channel ids
         for topic, chans in self.by_topic.items():
-            ids = [cid for cid, c in block.channels.items() if c.topic == topic]
-            sel = np.flatnonzero(id_table(ids)[chan])
-            if not sel.size:
+            cids = [cid for cid in present
+                    if getattr(block.channels.get(cid), "topic", None) == topic]
+            if not cids:
                 continue
-            full = [(np.empty(sel.size, np.int64), np.empty(sel.size, np.float64))
-                    for _ in chans]
-            sub_ch = chan[sel]
-            cids = np.flatnonzero(np.bincount(sub_ch)).tolist()
-            for cid in cids:
-                local = np.flatnonzero(sub_ch == cid) if len(cids) > 1 else \
-                    np.arange(sel.size)
+            # (one channel, the usual case: one comparison, no lookup table)
+            sel = np.flatnonzero(chan == cids[0] if len(cids) == 1 else id_table(cids)[chan])
+            sub_ch = chan[sel] if len(cids) > 1 else None
+            if len(cids) == 1:  # one channel: its (new) arrays as they are, no copy
+                full = self._decode(block, cids[0], sel, chans)
+            else:
+                full = [(np.empty(sel.size, np.int64), np.empty(sel.size, np.float64))
+                        for _ in chans]
+            for cid in cids if len(cids) > 1 else ():
+                local = np.flatnonzero(sub_ch == cid)
                 res = self._decode(block, cid, sel[local], chans)
                 for (ft, fv), (t, v) in zip(full, res, strict=True):
                     ft[local], fv[local] = t, v
@@ -221,8 +228,7 @@ class BlockDecoder:
                 and sc.encoding == "ros2msg":
             try:
                 defs = self._defs(sc)
-                plans = [(c.path, self._stamp_path(c, has_field(defs, sc.name, "header")))
-                         for c in chans]
+                plans = self._cdr_plans(sc, defs, ch.topic, chans)
                 res = decode_cdr(buf, start, end, lt, defs, sc.name, plans,
                                  self.layouts.setdefault((sc.id, sc.name, sc.data), {}))
                 self.report.fast_messages += idx.size
@@ -254,10 +260,15 @@ class BlockDecoder:
         res = [(np.empty(n, np.int64), np.empty(n, np.float64)) for _ in chans]
         rest = np.arange(n)
         for _ in range(JSON_TEMPLATES):  # a few layouts (the first of the rest each time)
+            whole = rest.size == n
             try:
-                got, ok = decode_json(buf, start[rest], end[rest], lt[rest], plans_for)
+                got, ok = decode_json(buf, *((start, end, lt) if whole else
+                                             (start[rest], end[rest], lt[rest])), plans_for)
             except Unsupported:
                 break
+            if whole and ok.all():  # the usual case: one layout for all
+                self.report.fast_messages += n
+                return got
             for (t, v), (t2, v2) in zip(res, got, strict=True):
                 t[rest[ok]], v[rest[ok]] = t2[ok], v2[ok]
             self.report.fast_messages += int(ok.sum())
@@ -284,6 +295,16 @@ class BlockDecoder:
             self.defs[sc.id] = got
         if isinstance(got, Exception):
             raise Unsupported(str(got))
+        return got
+
+    def _cdr_plans(self, sc: Any, defs: dict, topic: str, chans: Sequence[Channel]) -> list:
+        """``(field path, stamp path)`` of the signals of ``topic`` for CDR schema ``sc``,
+        parsed once per schema and topic (the same for every block)."""
+        key = (sc.id, sc.name, topic)
+        got = self.plans.get(key)
+        if got is None:
+            header = has_field(defs, sc.name, "header")
+            got = self.plans[key] = [(c.path, self._stamp_path(c, header)) for c in chans]
         return got
 
     def _stamp_path(self, c: Channel, has_header: bool) -> tuple | None:

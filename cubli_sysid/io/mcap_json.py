@@ -250,7 +250,8 @@ def _stamps(marks: tuple, log_time: np.ndarray, ok: np.ndarray, col: dict, ival:
     if not marks:
         return log_time.astype(np.int64), ok
     if len(marks) == 1:
-        tv = _column(col[marks[0].index], ival, fidx, floats) * 1e9
+        with np.errstate(over="ignore", invalid="ignore"):  # past range: inf, not ok
+            tv = _column(col[marks[0].index], ival, fidx, floats) * 1e9
         ok = ok & (np.abs(tv) < 9.2e18)
         return np.rint(np.where(ok, tv, 0.0)).astype(np.int64), ok
     sec, ns = (col[m.index] for m in marks)

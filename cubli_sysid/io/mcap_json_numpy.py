@@ -1,40 +1,63 @@
 """Vectorised decoding of JSON messages that share one layout, with numpy alone.
 
-The reference implementation of :mod:`cubli_sysid.io.mcap_json` (same interface, same
-values), and the path for files with few JSON messages, where loading numba would cost
-more than the compiled pass saves (see :data:`cubli_sysid.io.mcap_decode.JSON_COMPILED_MIN`).
+The decoder for files with fewer than :data:`cubli_sysid.io.mcap_decode.JSON_COMPILED_MIN` JSON
+messages (below that, loading numba for :mod:`cubli_sysid.io.mcap_json` costs more than
+its compiled pass saves), and the reference the compiled one is tested against (same
+interface, same values).
 
 A channel's messages from one writer differ only in their numbers: the first message is
 the template, parsed by :func:`json.loads` with hooks that number its number tokens in text
 order, and the other messages are checked, all at once with numpy, to be the template's
-text with other numbers in their place: every literal stretch between numbers equal to the
-template's, byte for byte, and every number a valid JSON number (a small automaton over
-the number bytes). Such a message is valid JSON with the template's structure, so the
-wanted field is the same number token in every message; it is converted from its text as
-:func:`json.loads` would (integers through int64, then float; the rest by the correctly
-rounded decimal conversion). Messages that do not follow the template are left to the
-stock decoder (see :func:`decode_json`).
+text with other numbers in their place (:func:`_walk`, a token at a time): every literal
+stretch between numbers equal to the template's byte for byte (compared in 8-byte words),
+each number token the run of the bytes ``0-9 + - . e E`` after a literal, found in a
+window of bytes gathered per message. Each token column is then parsed by one
+``orjson.loads`` of the tokens joined as a JSON array (:func:`json.loads` where orjson
+refuses a number past the double range): a JSON parser's grammar check of every token
+(none holds a separator, so each is one JSON value, and of these bytes only a number) and
+json.loads's values (integers exact, the rest correctly rounded; ``float`` of them as the
+stock path). Such a message is valid JSON with the template's structure, so a wanted field
+is the same number token in every message. Where a token is not a JSON number or out of
+range, the block is checked message by message instead
+(:func:`_matches`, a small automaton over the number bytes). Messages that do not follow
+the template are left to the stock decoder (see :func:`decode_json`).
 """
 
 from __future__ import annotations
 
+import codecs
+import functools
 import json
+import re
+from array import array
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+import orjson
 
 from cubli_sysid.io.channels import get_field
 from cubli_sysid.io.mcap_cdr import Unsupported
-from cubli_sysid.io.mcap_records import gather
 
-#: Longest number token read [bytes] (longer ones: the stock decoder).
-MAX_NUMBER = 40
+#: Bytes looked at for the end of a number token [bytes]: first the narrow window (a token
+#: of up to 25 bytes, which every double's shortest text is), for a longer token the wide
+#: one (up to 65 bytes: the window holds the byte after the token); the end of a token
+#: longer still is searched for up to the message end.
+RUN_WIDTHS = (26, 66)
+#: Longest number token read by the automaton of :func:`_matches` [bytes] (the wide
+#: window's; longer ones: the stock decoder).
+MAX_NUMBER = RUN_WIDTHS[1] - 1
 #: Largest message handled as a template [bytes].
 MAX_TEMPLATE = 1 << 16
+#: Longest integer token read into int64 without a range check [bytes, sign included].
+MAX_INT_DIGITS = 18
 
 _NUMCHARS = np.zeros(256, dtype=bool)
 _NUMCHARS[list(b"0123456789+-.eE")] = True
+#: ``bytes.translate`` table: 1 for the bytes that end a number token, 0 for number bytes.
+_STOPS = bytes((~_NUMCHARS).astype(np.uint8))
+#: A byte that ends a number token.
+_STOP_RE = re.compile(rb"[^0-9+\-.eE]")
 
 
 class _Num:
@@ -71,9 +94,16 @@ _DFA_FLAT = _dfa().astype(np.int16).reshape(-1)
 _FINAL = np.array([0, 0, 1, 1, 0, 2, 0, 0, 2, 0], dtype=np.int8)
 
 
-def _template(text: bytes) -> tuple[list[bytes], Any]:
+def _template(text: bytes) -> tuple[tuple[bytes, ...], Any]:
     """Literal stretches around the number tokens (outside strings) of the template, and
-    its document with :class:`_Num` markers in place of the numbers."""
+    its document with :class:`_Num` markers in place of the numbers.
+
+    Raises Unsupported for a text with a zero byte or a UTF-16 byte order mark: one that
+    :func:`json.loads` reads as UTF-16 or UTF-32 (every such JSON text has a zero byte, no
+    UTF-8 one has), which this byte-wise scan cannot. A message that matches a template's
+    literals has no zero byte either, so json.loads reads it as UTF-8 too."""
+    if b"\0" in text or text.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        raise Unsupported("template not UTF-8 (a zero byte or a UTF-16 byte order mark)")
     literals, cur, i, n = [], bytearray(), 0, len(text)
     in_str = False
     while i < n:
@@ -103,7 +133,7 @@ def _template(text: bytes) -> tuple[list[bytes], Any]:
                      parse_float=lambda s: _Num(next(count), False))
     if next(count, None) != len(literals) - 1:
         raise Unsupported("number tokens of the template not all seen")
-    return literals, doc
+    return tuple(literals), doc
 
 
 def _matches(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list[bytes]
@@ -114,7 +144,7 @@ def _matches(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list
     ok = np.ones(n, dtype=bool)
     pos = start.copy()
     tokens, is_int = [], []
-    width = np.arange(MAX_NUMBER)
+    width = np.arange(MAX_NUMBER + 1)  # a token and the byte after it
     for j, lit in enumerate(literals):
         if lit:
             m = len(lit)
@@ -129,8 +159,8 @@ def _matches(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list
         at = np.minimum(pos[:, None] + width, buf.size - 1)
         b = buf[at]
         num = _NUMCHARS[b] & (at < end[:, None])
-        length = np.where(num.all(axis=1), MAX_NUMBER, np.argmin(num, axis=1))
-        ok &= (length > 0) & (length < MAX_NUMBER)
+        length = np.where(num.all(axis=1), MAX_NUMBER + 1, np.argmin(num, axis=1))
+        ok &= (length > 0) & (length <= MAX_NUMBER)
         state = np.zeros(n, dtype=np.int16)
         for k in range(int(length.max(initial=0))):  # the number automaton, column by column
             nxt = _DFA_FLAT[state * 256 + b[:, k]]
@@ -144,77 +174,176 @@ def _matches(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list
     return ok, tokens, np.array(is_int)
 
 
-def _literal_at(seg: np.ndarray, pos: np.ndarray, lit: bytes) -> np.ndarray:
-    """Whether ``lit`` is at ``pos`` of ``seg`` (zero-padded past every ``pos``), compared
-    in 8-byte words."""
-    m = len(lit)
-    words = np.frombuffer(lit + b"\0" * (-m % 8), "<u8")
-    ok = np.ones(pos.size, dtype=bool)
-    for i, w in enumerate(words.tolist()):
-        v = gather(seg, pos + 8 * i, "<u8")
-        rest = m - 8 * i
-        if rest < 8:
-            v = v & np.uint64((1 << (8 * rest)) - 1)
-        ok &= v == np.uint64(w)
-    return ok
+def _windows(seg: np.ndarray, width: int) -> np.ndarray:
+    """The ``width`` bytes from every offset of ``seg`` as one void item each (a view:
+    a gather of them copies ``width`` bytes per offset)."""
+    return np.ndarray((seg.size - width + 1,), f"V{width}", seg, 0, (1,))
 
 
-def _columns(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: list[bytes]
-             ) -> tuple[np.ndarray, list[np.ndarray]] | None:
-    """Which messages follow the template, and every number token's value per message
-    (int64 if all are integers, else float64; 0 where a message does not follow): the
-    literals compared in words, each token the run of number bytes after them, and all
-    tokens of a column parsed by one :func:`json.loads` of them joined as an array (the
-    stock parser itself: its grammar check and its values). None if a token is not a
-    JSON number or out of range (then :func:`_matches` decides message by message)."""
-    pad = max(len(x) for x in literals) + 16
-    size = end - start
-    lo, hi = int(start.min()), int(end.max())
-    if hi - lo > 2 * int(size.sum()):  # other channels' messages between: gather these
-        e = np.cumsum(size)
-        s = e - size
-        seg = np.zeros(int(e[-1]) + pad, np.uint8)
-        seg[:e[-1]] = buf[np.repeat(start - s, size) + np.arange(int(e[-1]))]
-    else:
-        seg = np.zeros(hi - lo + pad, np.uint8)
-        seg[:hi - lo] = buf[lo:hi]
-        s, e = start - lo, end - lo
-    stops = np.flatnonzero(~_NUMCHARS[seg])  # the padding ends every run
-    ok = np.ones(start.size, dtype=bool)
-    pos, cols = s.copy(), []
-    tokens = []
-    for j, lit in enumerate(literals):
+def _padded(buf: np.ndarray, start: np.ndarray, end: np.ndarray, pad: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``buf`` and the message ranges, with at least ``pad`` readable bytes past every
+    message end: ``buf`` itself, or a zero-padded copy of the messages' span."""
+    s, e = start.astype(np.int64), end.astype(np.int64)
+    hi = int(e.max())
+    if hi + pad <= buf.size and buf.flags.c_contiguous:
+        return buf, s, e
+    lo = int(s.min())
+    seg = np.empty(hi - lo + pad, np.uint8)
+    seg[:hi - lo] = buf[lo:hi]
+    seg[hi - lo:] = 0
+    return seg, s - lo, e - lo
+
+
+@functools.lru_cache(maxsize=64)
+def _literal_words(literals: tuple[bytes, ...]) -> tuple[tuple[int, np.ndarray, np.ndarray],
+                                                         ...]:
+    """Each literal as little-endian 8-byte words (zero-padded) with the mask of the bytes
+    each holds, and its padded length."""
+    out = []
+    for x in literals:
+        m8 = -(-len(x) // 8) * 8
+        out.append((m8, np.frombuffer(x.ljust(m8, b"\0"), "<u8"),
+                    np.frombuffer((b"\xff" * len(x)).ljust(m8, b"\0"), "<u8")))
+    return tuple(out)
+
+
+def _run(seg: np.ndarray, pos: np.ndarray, e: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Length of the run of number bytes at each ``pos``, ended by the message end ``e``
+    (0: no run): in the narrow window, where a run of a message still ``ok`` does not end
+    there in the wide one (:data:`RUN_WIDTHS`), and past that by a search of the bytes up
+    to ``e``, message by message (``seg`` contiguous)."""
+    n, (w1, w2) = pos.size, RUN_WIDTHS
+    stop = np.frombuffer(_windows(seg, w1)[pos].tobytes().translate(_STOPS), np.bool_)
+    stop = stop.reshape(n, w1)
+    length = np.minimum(stop.argmax(axis=1), e - pos)
+    zero = length == 0  # no run, or no end in the window
+    if not zero.any() or not np.any(zero & ok & ~stop[:, 0]):
+        return length
+    stop = np.frombuffer(_windows(seg, w2)[pos].tobytes().translate(_STOPS), np.bool_)
+    stop = stop.reshape(n, w2)
+    first = stop.argmax(axis=1)
+    found = stop[np.arange(n), first]
+    length = np.minimum(np.where(found, first, w2), e - pos)
+    for i in np.flatnonzero(ok & ~found & (e - pos > w2)).tolist():  # past the wide window
+        a, b = int(pos[i]), int(e[i])
+        m = _STOP_RE.search(seg, a + w2, b)
+        length[i] = (m.start() if m else b) - a
+    return length
+
+
+def _walk(seg: np.ndarray, s: np.ndarray, e: np.ndarray, literals: Sequence[bytes]
+          ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """Which messages ``seg[s:e]`` are the template's literals with runs of number bytes
+    between them, and the start and length of each run (the number tokens, :func:`_run`);
+    all messages at once, a token at a time.
+
+    ``seg`` must have the longest literal and the wide window readable past every message
+    end: a position past ``e`` (a literal that overran the message) makes the next token's
+    length negative, which puts the position back at ``e`` and marks the message off the
+    template (the last literal: the position is not ``e``)."""
+    n, k = s.size, len(literals) - 1
+    ok = np.ones(n, dtype=bool)
+    diff = np.zeros(n, np.uint64)  # the literals' differing bits, OR-ed
+    tokens, pos = [], s
+    for j, (lit, (m8, words, masks)) in enumerate(zip(literals, _literal_words(
+            tuple(literals)), strict=True)):
         if lit:
-            ok &= pos + len(lit) <= e
-            pos = np.where(ok, pos, s)  # (off the rails: read anywhere inside)
-            ok &= _literal_at(seg, pos, lit)
+            x = (_windows(seg, m8)[pos].view("<u8").reshape(n, m8 // 8) ^ words) & masks
+            for c in range(m8 // 8):
+                diff |= x[:, c]
             pos = pos + len(lit)
-        if j == len(literals) - 1:
+        if j == k:
             break
-        length = np.minimum(stops[np.searchsorted(stops, pos)], e) - pos
+        length = _run(seg, pos, e, ok)
         ok &= length > 0
-        tokens.append((pos, np.maximum(length, 0)))
-        pos = pos + np.maximum(length, 0)
-    ok &= pos == e
-    for p, length in tokens:
-        p, length = p[ok], length[ok]
-        step = length + 1
-        first = np.cumsum(step) - step
-        text = seg[np.repeat(p - first, step) + np.arange(int(step.sum()))]
-        text[first + length] = 0x2C  # ","
+        tokens.append((pos, length))
+        pos = pos + length
+    return ok & (pos == e) & (diff == 0), tokens
+
+
+def _array_text(seg: np.ndarray, p: np.ndarray, length: np.ndarray, w: int) -> bytes:
+    """The tokens ``seg[p:p + length]`` (``seg`` readable ``w`` bytes from each ``p``;
+    ``w`` = the longest token + 1) as the text of a JSON array: ``[``, each token and a
+    comma (the last one a space), ``]``; up to the wide window's tokens as rows of ``w``
+    bytes (one gather of ``w``-byte items, spaces after each token), longer ones end to
+    end (one gather of their bytes)."""
+    n = p.size
+    if w <= RUN_WIDTHS[1]:
+        text = np.empty(n * w + 2, np.uint8)  # "[" rows "]": each row a token, spaces, ","
+        text[1:-1].view(f"V{w}")[...] = _windows(seg, w)[p]
+        rows = text[1:-1].reshape(n, w)
+        np.copyto(rows, 32, where=np.arange(w) >= length[:, None])
+        rows[:, -1] = 44
+    else:
+        step = length + 1  # a token and its comma
+        first = np.cumsum(step) - step + 1  # where each token starts in the text
+        text = np.empty(int(step.sum()) + 2, np.uint8)
+        text[1:-1] = seg[np.repeat(p - first, step) + np.arange(1, text.size - 1)]
+        text[first + length] = 44
+    text[0], text[-2], text[-1] = 91, 32, 93
+    return text.tobytes()
+
+
+def _token_values(seg: np.ndarray, p: np.ndarray, length: np.ndarray, is_int: bool
+                  ) -> np.ndarray | None:
+    """The number tokens ``seg[p:p + length]`` parsed as one JSON array by
+    ``orjson.loads`` (:func:`json.loads` where orjson refuses one), so parsed by a JSON
+    parser (its grammar check) to json.loads's values: int64 if ``is_int`` (the template's
+    token is an integer) and every token an integer in int64, else float64 (``float`` of
+    each). None if one is not a JSON number or past the double range."""
+    n = p.size
+    if not n:
+        return np.zeros(0, np.int64 if is_int else np.float64)
+    w = int(length.max()) + 1
+    tb = _array_text(seg, p, length, w)
+    try:
+        vals = orjson.loads(tb)
+    except orjson.JSONDecodeError:  # e.g. 1E400, which orjson refuses and json gives as inf
         try:
-            vals = json.loads(b"[" + text[:-1].tobytes() + b"]")
-            arr = np.array(vals)
-            if arr.dtype not in (np.int64, np.float64):  # ints past int64: float(int)
-                arr = np.array(vals, dtype=np.float64)
-        except (ValueError, OverflowError, RecursionError, TypeError):
+            vals = json.loads(tb)
+        except (ValueError, RecursionError):
             return None
-        vals = arr
-        if vals.dtype not in (np.int64, np.float64) or vals.size != p.size:
+    if len(vals) != n:
+        return None
+    try:
+        if is_int and w <= MAX_INT_DIGITS + 1 and not any(c in tb for c in (b".", b"e", b"E")):
+            return np.fromiter(vals, np.int64, n)  # integers of up to 18 digits
+        if is_int:
+            return np.frombuffer(array("q", vals), np.int64)  # floats: TypeError
+    except (TypeError, OverflowError):
+        pass
+    try:
+        return np.fromiter(vals, np.float64, n)  # float(v): ints correctly rounded
+    except (TypeError, OverflowError):
+        return None
+
+
+def _columns(buf: np.ndarray, start: np.ndarray, end: np.ndarray, literals: Sequence[bytes]
+             ) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """Which messages follow the template (the first message), and every number token's
+    value per message (0 where a message does not follow): :func:`_walk`, then each
+    token column parsed by :func:`_token_values` (a JSON parser's grammar check and
+    json.loads's values). None if a token is not a JSON number or out of range (then
+    :func:`_matches` decides message by message)."""
+    pad = max(len(x) for x in literals) + RUN_WIDTHS[1] + 16
+    seg, s, e = _padded(buf, start, end, pad)
+    ok, tokens = _walk(seg, s, e, literals)
+    n = ok.size
+    sel = np.flatnonzero(ok)
+    cols = []
+    for p, length in tokens:
+        first = seg[p[0]:p[0] + max(int(length[0]), 0)].tobytes()  # the template's token
+        is_int = bool(ok[0]) and not any(c in first for c in (b".", b"e", b"E"))
+        vals = _token_values(seg, p[sel], length[sel], is_int) if sel.size < n else \
+            _token_values(seg, p, length, is_int)
+        if vals is None:
             return None
-        col = np.zeros(ok.size, vals.dtype)
-        col[ok] = vals
-        cols.append(col)
+        if sel.size < n:
+            col = np.zeros(n, vals.dtype)
+            col[sel] = vals
+            vals = col
+        cols.append(vals)
     return ok, cols
 
 
@@ -231,7 +360,8 @@ def _from_columns(doc: Any, plans: Sequence[tuple], log_time: np.ndarray, ok: np
             continue
         st = _marker(doc, spath, "stamp field", number=False)
         if isinstance(st, _Num):
-            tv = cols[st.index].astype(np.float64) * 1e9
+            with np.errstate(over="ignore", invalid="ignore"):  # past range: inf, refused
+                tv = cols[st.index].astype(np.float64) * 1e9
             if not np.all(np.abs(tv[ok]) < 9.2e18):
                 raise Unsupported("stamp out of range")
             out.append((np.rint(np.where(ok, tv, 0.0)).astype(np.int64), v))
@@ -292,7 +422,8 @@ def _stamp(buf: np.ndarray, doc: Any, spath: tuple, tokens: list, is_int: np.nda
     except KeyError:
         raise Unsupported("stamp field not in the template") from None
     if isinstance(st, _Num):
-        v = _value(buf, st, tokens, is_int, ok) * 1e9
+        with np.errstate(over="ignore", invalid="ignore"):  # past range: inf, refused
+            v = _value(buf, st, tokens, is_int, ok) * 1e9
         if not np.all(np.abs(v[ok]) < 9.2e18):
             raise Unsupported("stamp out of range")
         return np.rint(np.where(ok, v, 0.0)).astype(np.int64)

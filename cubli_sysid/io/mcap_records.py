@@ -18,14 +18,17 @@ from __future__ import annotations
 
 import contextlib
 import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from cubli_sysid.io.mcap_common import unique_sorted
+
+try:  # zlib-ng's CRC-32: the same function as zlib's, 3 x faster on chunks of 300 bytes
+    from zlib_ng.zlib_ng import crc32
+except ImportError:  # pragma: no cover - zlib's
+    from zlib import crc32
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 7, 8, 0x0B, 0x0F
@@ -77,23 +80,23 @@ def gather(buf: np.ndarray, at: np.ndarray, dtype: str) -> np.ndarray:
     """Values of ``dtype`` (at most 8 bytes, either byte order) at byte offsets ``at`` of
     ``buf`` (uint8 array), unaligned; ``at + itemsize <= buf.size`` is the caller's.
 
-    Offsets of one byte phase are one gather of an aligned view; mixed phases one gather
-    of ``itemsize``-byte rows of a sliding window over ``buf`` (a row copy each, no
-    per-byte gather).
+    One gather of a view of ``buf`` with an element at every byte (stride 1, unaligned;
+    of a contiguous copy of a non-contiguous ``buf``).
     """
     dt = np.dtype(dtype)
-    size = dt.itemsize
     at = np.asarray(at, dtype=np.int64)
-    if size == 1:
+    if dt.itemsize == 1:
         return buf[at].view(dt)
-    phase = at & (size - 1)
-    if at.size and not np.any(phase - phase[0]):  # one byte phase: one gather
-        p = int(phase[0])
-        view = buf[p:p + (buf.size - p) // size * size].view(dt)
-        return view[(at - p) >> (size.bit_length() - 1)]
     if not at.size:
         return np.empty(0, dt)
-    return sliding_window_view(buf, size)[at].view(dt).reshape(-1)
+    return _unaligned(buf, dt)[at]
+
+
+def _unaligned(buf: np.ndarray, dt: np.dtype) -> np.ndarray:
+    """A read view of ``buf`` (uint8 array; a copy if not contiguous) whose item ``i`` is
+    the ``dt`` at byte ``i`` (a stride of one byte; ``buf.size - itemsize + 1`` items)."""
+    buf = np.ascontiguousarray(buf)
+    return np.ndarray((buf.size - dt.itemsize + 1,), dt, buffer=buf, strides=(1,))
 
 
 def byte_rows(buf: np.ndarray, at: np.ndarray, width: int) -> np.ndarray:
@@ -103,8 +106,9 @@ def byte_rows(buf: np.ndarray, at: np.ndarray, width: int) -> np.ndarray:
     last = buf.size - width
     if last < 0:
         rows = np.zeros((at.size, width), np.uint8)
-    else:
-        rows = sliding_window_view(buf, width)[np.minimum(at, last)]
+    else:  # (a gather of width-byte items: faster than of sliding-window rows)
+        rows = _unaligned(buf, np.dtype(f"V{width}"))[np.minimum(at, last)]
+        rows = rows.view(np.uint8).reshape(at.size, width)
     for i in np.flatnonzero(at > last).tolist():
         a = int(at[i])
         rows[i] = 0
@@ -113,8 +117,12 @@ def byte_rows(buf: np.ndarray, at: np.ndarray, width: int) -> np.ndarray:
 
 
 def byte_column(rows: np.ndarray, at: int, dtype: str) -> np.ndarray:
-    """The value of ``dtype`` at byte ``at`` of each row of ``rows`` (:func:`byte_rows`)."""
+    """The value of ``dtype`` at byte ``at`` of each row of ``rows`` (:func:`byte_rows`), a
+    new array."""
     size = np.dtype(dtype).itemsize
+    n, width = rows.shape
+    if n and rows.flags.c_contiguous:  # one strided copy
+        return np.ndarray((n,), dtype, buffer=rows, offset=at, strides=(width,)).copy()
     return np.ascontiguousarray(rows[:, at:at + size]).view(dtype).reshape(-1)
 
 
@@ -227,26 +235,30 @@ def walk_records(buf: np.ndarray, start: int, end: int, limit: int = MAX_CHUNK_R
     return Walk(p, op, ln, pos, error)
 
 
-def walk_indexed(buf: np.ndarray, start: int, end: int, offsets: np.ndarray, limit: int
-                 ) -> Walk | None:
+def walk_indexed(buf: np.ndarray, start: int, end: int, offsets: np.ndarray, limit: int,
+                 then: Walk | None = None) -> Walk | None:
     """The walk of :func:`walk_records`, guided by record offsets a message index lists.
 
     Every listed record is checked (it fits, no two overlap), and every stretch between
     them (schema and channel records, messages the index missed) is walked record by
     record and must end exactly at the next listed record: the result is then exactly the
     file's record sequence, whatever the index says. None if the index does not hold up
-    (too many gaps, an offset out of range or misaligned): walk without it.
+    (too many gaps, an offset out of range or misaligned): walk without it. The records
+    of ``then`` (a walk after ``end``) are appended.
     """
     offs = np.asarray(offsets, np.int64)
     if offs.size > 1 and not np.all(offs[1:] > offs[:-1]):  # (file order needs no sort)
         offs = unique_sorted(offs)
     if not offs.size or offs.size > limit or offs[0] < start or offs[-1] > end - 9:
         return None
-    ln = gather(buf, offs + 1, "<u8")
-    if np.any(ln > (end - offs - 9).astype(np.uint64)):
+    rows = byte_rows(buf, offs, 9)  # opcode and length of each listed record
+    op, ln = byte_column(rows, 0, "u1"), byte_column(rows, 1, "<u8")
+    room = end - 9 - offs  # (>= 0: the offsets are sorted, the last at most end - 9)
+    if np.any(ln > room.view(np.uint64)):
         return None
-    ln = ln.astype(np.int64)
-    ends = offs + 9 + ln
+    ln = ln.view("<i8")  # (all below end: no copy needed)
+    ends = ln + offs
+    ends += 9
     if np.any(ends[:-1] > offs[1:]):
         return None
     inner = np.flatnonzero(offs[1:] > ends[:-1]) + 1  # a stretch before listed record i
@@ -257,21 +269,22 @@ def walk_indexed(buf: np.ndarray, start: int, end: int, offsets: np.ndarray, lim
         gaps.insert(0, (start, int(offs[0]), 0))
     if end > ends[-1]:
         gaps.append((int(ends[-1]), end, offs.size))
-    if not gaps:
-        return Walk(offs, buf[offs], ln, end, "")
-    pos, lens, last = [], [], 0
+    parts, last = [], 0
     for a, b, i in gaps:  # in file order: listed records, then the stretch before record i
         w = walk_records(buf, a, b, limit)
         if w.error or w.stop != b:
             return None
-        pos += [offs[last:i], w.pos]
-        lens += [ln[last:i], w.length]
+        parts += [(offs[last:i], op[last:i], ln[last:i]), (w.pos, w.op, w.length)]
         last = i
-    p = np.concatenate([*pos, offs[last:]])
-    length = np.concatenate([*lens, ln[last:]])
-    if p.size > limit:
+    parts += [(offs[last:], op[last:], ln[last:])]
+    if then is not None:
+        parts += [(then.pos, then.op, then.length)]
+    if len(parts) == 1:
+        return Walk(offs, op, ln, end, "")
+    if sum(p[0].size for p in parts) > limit:
         return None
-    return Walk(p, buf[p], length, end, "")
+    return Walk(*(np.concatenate([p[k] for p in parts]) for k in range(3)),
+                end if then is None else then.stop, "")
 
 
 # --------------------------------------------------------------------------- records
@@ -398,16 +411,19 @@ def chunk_headers(buf: np.ndarray, pos: np.ndarray, length: np.ndarray) -> dict:
     ok &= clen <= end - at - 8
     # the name's bytes, little-endian
     name = byte_column(rows, 41, "<u4").astype(np.int64) & ((1 << (8 * clen)) - 1)
+    # name lengths met (all alike in a run of one compression: a pass per length saved)
+    lens = [int(clen[0])] if clen.size and np.all(clen == clen[0]) else range(5)
     comp = np.full(pos.size, -1, np.int64)
     for code, cname in enumerate(CHUNK_COMPRESSIONS):
-        key = int.from_bytes(cname.encode(), "little")
-        comp[(clen == len(cname)) & (name == key)] = code
+        if len(cname) in lens:
+            key = int.from_bytes(cname.encode(), "little")
+            comp[(clen == len(cname)) & (name == key)] = code
     ok &= comp >= 0
     dat = at + clen
     dlen = np.zeros(pos.size, np.uint64)
-    for c in range(5):  # the data length after a name of c bytes
-        sel = clen == c
-        if sel.all():
+    for c in lens:  # the data length after a name of c bytes
+        sel = clen == c if len(lens) > 1 else None
+        if sel is None or sel.all():
             dlen = byte_column(rows, 41 + c, "<u8")
         elif sel.any():
             dlen[sel] = byte_column(rows[sel], 41 + c, "<u8")
@@ -482,23 +498,22 @@ def decompress_whole(head: ChunkHeader, data: memoryview) -> bytes:
 _XXH = (2654435761, 2246822519, 3266489917, 668265263, 374761393)  # xxh32's primes
 
 
-def _xxh32_10(rows: np.ndarray) -> np.ndarray:
-    """xxh32 (seed 0) of the 10 bytes of each row of ``rows`` (uint8, n x 10)."""
-    p1, p2, p3, p4, p5 = (np.uint64(x) for x in _XXH)
-    m = np.uint64(0xFFFFFFFF)
+def _xxh32_10(rows: np.ndarray, at: int) -> np.ndarray:
+    """xxh32 (seed 0) of the 10 bytes from byte ``at`` of each row of ``rows`` (uint8
+    rows, :func:`byte_rows`), as uint32 (whose arithmetic wraps as xxh32's does)."""
+    p1, p2, p3, p4, p5 = (np.uint32(x) for x in _XXH)
 
     def rotl(h: np.ndarray, r: int) -> np.ndarray:
-        return ((h << np.uint64(r)) | (h >> np.uint64(32 - r))) & m
+        return (h << np.uint32(r)) | (h >> np.uint32(32 - r))
 
-    h = np.full(rows.shape[0], (_XXH[4] + 10) & 0xFFFFFFFF, np.uint64)
-    for at in (0, 4):
-        w = byte_column(rows, at, "<u4").astype(np.uint64)
-        h = rotl((h + w * p3) & m, 17) * p4 & m
-    for at in (8, 9):
-        h = rotl((h + rows[:, at].astype(np.uint64) * p5) & m, 11) * p1 & m
+    h = np.uint32((_XXH[4] + 10) & 0xFFFFFFFF)
+    for k in (at, at + 4):
+        h = rotl(h + byte_column(rows, k, "<u4") * p3, 17) * p4
+    for k in (at + 8, at + 9):
+        h = rotl(h + byte_column(rows, k, "u1").astype(np.uint32) * p5, 11) * p1
     for shift, prime in ((15, p2), (13, p3)):
-        h = (h ^ (h >> np.uint64(shift))) * prime & m
-    return h ^ (h >> np.uint64(16))
+        h = (h ^ (h >> np.uint32(shift))) * prime
+    return h ^ (h >> np.uint32(16))
 
 
 def lz4_blocks(buf: np.ndarray, start: np.ndarray, length: np.ndarray,
@@ -516,7 +531,7 @@ def lz4_blocks(buf: np.ndarray, start: np.ndarray, length: np.ndarray,
     ok = (byte_column(rows, 0, "<u4") == 0x184D2204) & ((flg == 0x68) | (flg == 0x48))
     ok &= ((bd & 0x8F) == 0) & (bd >= 0x40)
     ok &= (byte_column(rows, 6, "<u8") == usize.astype(np.uint64)) & (usize <= most)
-    ok &= ((_xxh32_10(rows[:, 4:14]) >> np.uint64(8)) & np.uint64(0xFF)) == rows[:, 14]
+    ok &= ((_xxh32_10(rows, 4) >> np.uint32(8)) & np.uint32(0xFF)) == rows[:, 14]
     ok &= (blen > 0) & (blen <= most) & (length == 15 + 4 + blen + 4)
     end = np.where(ok, start + 19 + blen, 0)
     ok &= gather(buf, np.minimum(end, buf.size - 4), "<u4") == 0
@@ -533,7 +548,7 @@ def decompress_batch(src: memoryview, comp: int, start: np.ndarray, length: np.n
     are ``start``, ``length`` (arrays of offsets into ``src``; for lz4 those of the frames'
     single blocks, :func:`lz4_blocks`). zstd frames are decompressed in one call
     (``multi_decompress_to_buffer``, each to exactly its size), lz4 blocks by
-    ``lz4.block.decompress`` mapped over them, and ``zlib.crc32`` is mapped over the
+    ``lz4.block.decompress`` mapped over them, and :func:`crc32` is mapped over the
     results: no Python step per chunk.
     """
     import zstandard
@@ -546,21 +561,46 @@ def decompress_batch(src: memoryview, comp: int, start: np.ndarray, length: np.n
             out = list(_zstd().multi_decompress_to_buffer(
                 pieces, decompressed_sizes=usize.astype("<u8").tobytes()))
         elif comp == 2:
-            import lz4.block
-
-            out = list(map(lz4.block.decompress, pieces, usize.tolist()))
+            out = _lz4_blocks_joined(src, seg, usize)
         else:
             out = list(pieces)
     except Exception:  # noqa: BLE001 - any decoder failure on untrusted bytes
         return None
     if comp == 0 and not np.array_equal(length, usize):
         return None
-    if comp == 2 and not np.array_equal(np.fromiter(map(len, out), np.int64, n), usize):
-        return None  # (zstd checks each size itself)
-    got = np.fromiter(map(zlib.crc32, out), np.int64, n)
+    if comp == 2:
+        out, got = out
+    else:
+        got = np.fromiter(map(crc32, out), np.int64, n)
     if np.any((crc != 0) & (got != crc)):
         return None
-    return b"".join(out)
+    joined = b"".join(out)
+    # zstd checks each size itself; lz4.block.decompress gives at most usize bytes (a longer
+    # block raises; a shorter one is returned short), so all are exactly their size if
+    # their total is
+    return joined if comp != 2 or len(joined) == int(usize.sum()) else None
+
+
+#: lz4 blocks decompressed at a time by :func:`decompress_batch` (their bytes objects are
+#: joined and freed before the next ones are made, so their memory is reused, not mapped
+#: anew for every batch: page faults cost as much as the decompression).
+LZ4_PIECES = 1024
+
+
+def _lz4_blocks_joined(src: memoryview, seg: np.ndarray, usize: np.ndarray
+                       ) -> tuple[list[bytes], np.ndarray]:
+    """The lz4 blocks of ``src`` at the (start, length) rows of ``seg`` decompressed, each
+    to at most its ``usize``, joined :data:`LZ4_PIECES` at a time, and the CRC of each."""
+    import lz4.block
+    import zstandard
+
+    sizes, parts, crcs = usize.tolist(), [], []
+    for a in range(0, len(sizes), LZ4_PIECES):
+        pieces = zstandard.BufferWithSegments(src, seg[a:a + LZ4_PIECES].tobytes())
+        out = list(map(lz4.block.decompress, pieces, sizes[a:a + LZ4_PIECES]))
+        crcs.append(np.fromiter(map(crc32, out), np.int64, len(out)))
+        parts.append(b"".join(out))
+    return parts, np.concatenate(crcs) if crcs else np.empty(0, np.int64)
 
 
 _ZSTD: list = []
@@ -623,7 +663,7 @@ def stream_chunk(head: ChunkHeader, data: memoryview, st) -> bytes:  # noqa: ANN
     limit = record_limit(head)
     kept: list[bytes] = []
     for piece in chunk_pieces(head, data):
-        crc = zlib.crc32(piece, crc)
+        crc = crc32(piece, crc)
         if skip:
             drop = min(skip, len(piece))
             piece, skip = piece[drop:], skip - drop

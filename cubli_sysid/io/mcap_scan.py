@@ -26,7 +26,6 @@ import mmap
 import os
 import struct
 import tempfile
-import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +50,7 @@ from cubli_sysid.io.mcap_records import (
     SchemaRecord,
     check_plausible,
     chunk_headers,
+    crc32,
     decompress_batch,
     decompress_whole,
     id_table,
@@ -281,7 +281,8 @@ def scan_file(name: str, buf: np.ndarray, want: Callable[[ChannelRecord], bool],
     if top is None:
         top = walk_records(buf, 8, buf.size, limit=1 << 62, stop_at_footer=True)
     try:
-        seen = _scan(name, buf, top, want, salvage, report, consume, index)
+        seen = _scan(name, buf, top, want, salvage, report, consume, index,
+                     info if salvage else None)
     except _Retry:
         reset()
         fresh = FileReport(report.file, report.size)
@@ -359,8 +360,11 @@ class _State:
 
 
 def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
-          report: FileReport, consume, index: dict | None) -> dict[int, int]:
-    """Walk the records (chunks batched); returns the wanted messages read per channel."""
+          report: FileReport, consume, index: dict | None,
+          known: dict | None = None) -> dict[int, int]:
+    """Walk the records (chunks batched); returns the wanted messages read per channel.
+    ``known`` (salvage): the file's summary, whose channels are used if its CRC checks, so
+    that messages after a dropped chunk holding the Channel records are still read."""
     mv = memoryview(buf)
     footer = top.op.size and top.op[-1] == OP_FOOTER
     report.complete = bool(footer)
@@ -369,6 +373,8 @@ def _scan(name: str, buf: np.ndarray, top, want, salvage: bool,  # noqa: ANN001
     st = _State(want, report)
     if index is not None:  # the summary's channels: which chunks may be skipped is known
         st.preset(index["schemas"], index["channels"])
+    elif known is not None and known["crc"] == "ok" and known["channels"]:
+        st.preset(known["schemas"], known["channels"])
     vouched_only = _check_data_crc(name, buf, top, salvage, report)
     chunks = _Chunks(name, mv, st, salvage, report, consume, top, index)
     for k, run_end in _events(top):
@@ -435,7 +441,7 @@ def _check_data_crc(name: str, buf: np.ndarray, top, salvage: bool,  # noqa: ANN
     if crc == 0:
         report.data_crc = "absent"
         return False
-    got = zlib.crc32(memoryview(buf)[:pos])
+    got = crc32(memoryview(buf)[:pos])
     if got == crc:
         report.data_crc = "ok"
         return False
@@ -611,7 +617,7 @@ class _Chunks:
     def _one_by_one(self, h: dict, a: int, b: int, vouched_only: bool) -> None:
         """Chunks ``a .. b - 1`` of the run ``h``: each fast one decompressed and its size
         and CRC checked in a tight loop, every other one (or one failing) by :meth:`add`."""
-        zstd, crc32, mv = zstd_context(), zlib.crc32, self.mv
+        zstd, mv = zstd_context(), self.mv
         read = checked = 0
         cols = [h[key][a:b].tolist() for key in ("k", "fast", "pos", "length", "comp",
                                                    "data_start", "data_length", "usize",
@@ -660,9 +666,9 @@ class _Chunks:
         data = self.mv[head.data_start:head.data_start + head.data_length]
         if head.uncompressed_size <= PIECE_BYTES:
             out = decompress_whole(head, data)
-            if head.crc != 0 and zlib.crc32(out) != head.crc:
+            if head.crc != 0 and crc32(out) != head.crc:
                 raise RecordError(f"CRC mismatch (stored {head.crc:#010x}, computed "
-                                  f"{zlib.crc32(out):#010x})")
+                                  f"{crc32(out):#010x})")
             return out
         return stream_chunk(head, data, self.st)
 

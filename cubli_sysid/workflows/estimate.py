@@ -16,9 +16,10 @@ from cubli_sysid.frf.estimator import (
     _with_detection,
     estimate_frf,
     frf_from_lpm,
-    frf_from_spectra,
+    frf_from_period_stats,
     frf_summary,
     lpm_realization_spectra,
+    period_scatter,
     realization_spectra,
     with_transient_check,
 )
@@ -113,19 +114,21 @@ def _estimate(plist: list[Path], design, channels, input: str, outs: tuple[str, 
                             st.design, rz, sigs, reference, i, reference_spectrum=Rk,
                             detection_out=Xd, period_out=per))
                         st.record_spectra(i, per[-1])
-                    else:
-                        Z.append(realization_spectra(st.design, rz, sigs, reference, i,
-                                                     reference_spectrum=Rk, detection_out=Xd,
-                                                     transient_out=check))
-                        st.record_spectra(i, Z[-1])
+                    else:  # the periods' mean and scatter kept, not their spectra
+                        Zi = realization_spectra(st.design, rz, sigs, reference, i,
+                                                 reference_spectrum=Rk, detection_out=Xd,
+                                                 transient_out=check)
+                        st.record_spectra(i, Zi)
+                        Z.append(period_scatter(Zi))
                 quality = st.quality()
                 quality["max_dropped"] = int(max_dropped)
                 dsg = st.design
                 if transient == "lpm":
                     frf = frf_from_lpm(Z, dsg, outs, input=input, quality=quality)
                 else:
-                    frf = frf_from_spectra(Z, dsg.fs, dsg.samples_per_period,
-                                           dsg.lines, outs, input=input, quality=quality)
+                    frf = frf_from_period_stats(Z, dsg.periods, dsg.fs,
+                                                dsg.samples_per_period, dsg.lines, outs,
+                                                input=input, quality=quality)
                     frf = with_transient_check(frf, dsg, check, sigs)
                 frf = _with_detection(frf, dsg, Xd, sigs)
     if frf is None:
