@@ -39,11 +39,10 @@ import orjson
 from cubli_sysid.io.mcap_cdr import Unsupported
 from cubli_sysid.io.mcap_json_numpy import (  # the numba-free reference's pieces
     _NUMCHARS,
-    MAX_TEMPLATE,
     _marker,
     _Num,
     _sec_nanosec,
-    _template,
+    first_template,
 )
 
 #: Longest integer token read in the compiled pass [digits] (|value| < 1e18 < 2**63).
@@ -271,12 +270,7 @@ def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: n
     others are the stock decoder's). Raises Unsupported if the first message cannot serve
     as a template, a field is not a number in it, or no message follows it.
     """
-    if start.size == 0 or end[0] - start[0] > MAX_TEMPLATE:
-        raise Unsupported("no template")
-    try:
-        literals, doc = _template(bytes(buf[start[0]:end[0]]))
-    except (ValueError, RecursionError):
-        raise Unsupported("template is not JSON") from None
+    literals, doc = first_template(buf, start, end)
     marks = [(_marker(doc, fpath, "field"), _stamp_marks(doc, spath))
              for fpath, spath in plans_for(doc)]
     wanted = sorted({m.index for f, st in marks for m in (f, *st)})

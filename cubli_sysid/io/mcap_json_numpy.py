@@ -464,6 +464,18 @@ def _value(buf, marker: _Num, tokens, is_int, ok) -> np.ndarray:  # noqa: ANN001
     return out
 
 
+def first_template(buf: np.ndarray, start: np.ndarray, end: np.ndarray) -> tuple:
+    """:func:`_template` of the first message (``buf[start[0]:end[0]]``): its literals
+    and document. Raises Unsupported if there is no message, it is longer than
+    :data:`MAX_TEMPLATE` or it cannot serve as a template."""
+    if start.size == 0 or end[0] - start[0] > MAX_TEMPLATE:
+        raise Unsupported("no template")
+    try:
+        return _template(bytes(buf[start[0]:end[0]]))
+    except (ValueError, RecursionError):
+        raise Unsupported("template is not JSON") from None
+
+
 def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: np.ndarray,
                 plans_for: Callable[[Any], Sequence[tuple]]
                 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
@@ -474,12 +486,7 @@ def decode_json(buf: np.ndarray, start: np.ndarray, end: np.ndarray, log_time: n
     others are the stock decoder's). Raises Unsupported if the first message cannot serve
     as a template or a field is not a number in it.
     """
-    if start.size == 0 or end[0] - start[0] > MAX_TEMPLATE:
-        raise Unsupported("no template")
-    try:
-        literals, doc = _template(bytes(buf[start[0]:end[0]]))
-    except (ValueError, RecursionError):
-        raise Unsupported("template is not JSON") from None
+    literals, doc = first_template(buf, start, end)
     got = _columns(buf, start, end, literals)
     if got is not None:
         return _from_columns(doc, plans_for(doc), log_time, *got), got[0]
