@@ -18,9 +18,17 @@ data:
   weighted by the noise covariance plus the friction's distortion as a rank-one
   input-referred term ``s_k v v^H``, ``v = G_0 + (G_0 - G) T_k``
   (:mod:`cubli_sysid.fit.distortion`);
+- ``default/rank1_deg1``: the same with ``s_k`` and ``T_k`` smoothed by straight lines
+  in ``log f`` instead of cubics (a candidate with more degrees of freedom per
+  coefficient); ``default/rank1_pool3``: the cubics, of the 3-dof variances first
+  averaged over 3 neighbouring lines;
+- ``default/rank1_oracle``: the same with every run given the case's mean ``s_k`` and
+  ``T_k`` over the runs' ``default/rank1`` fits (a second pass; ``G_0`` stays each run's
+  own), which isolates how much the runs' own estimates of them cost;
 - ``total/sml``: the three outputs with the per-output total variances.
 
-``--fits`` runs a subset (``default/sml`` always).
+``--fits`` runs a subset (``default/sml`` always); the three diagnostic variants of
+``default/rank1`` run only when named.
 
 Under nonlinear distortions the fits are also compared with the best linear
 approximation (:func:`bla_targets`: the mean of the runs' FRFs fitted with the Monte
@@ -44,6 +52,8 @@ Run by hand (2 worker processes)::
     python benchmarks/mc_sml.py --runs 200 --coulomb 0 --transient-periods 0 --frf-only
     python benchmarks/mc_sml.py --runs 100 --coulomb 0 --slow-loop --frf-only
     python benchmarks/mc_sml.py --runs 200 --fits default/sml,default/paper,default/rank1
+    python benchmarks/mc_sml.py --runs 200 --coulomb 0.0006 \\
+        --fits default/rank1,default/rank1_oracle,default/rank1_deg1,default/rank1_pool3
 """
 
 from __future__ import annotations
@@ -54,6 +64,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads onl
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -65,6 +76,8 @@ import scipy.stats  # noqa: E402
 from cubli_sysid import edge  # noqa: E402
 from cubli_sysid.edge.simulation import SimSettings, simulate_edge  # noqa: E402
 from cubli_sysid.excitation.design import design_multisine  # noqa: E402
+from cubli_sysid.fit import distortion as fit_distortion  # noqa: E402
+from cubli_sysid.fit import estimator as fit_estimator  # noqa: E402
 from cubli_sysid.fit.crb import crb_from_covariance  # noqa: E402
 from cubli_sysid.fit.estimator import fit_frf  # noqa: E402
 from cubli_sysid.frf.estimator import estimate_frf  # noqa: E402
@@ -89,7 +102,58 @@ RUNS = (("default/sml", "lpm", "default", "sml"),
         ("g2/sml", "lpm", "g2", "sml"),
         ("g2/paper", "lpm", "g2", "paper"),
         ("default/rank1", "lpm", "default", "rank1"),
+        ("default/rank1_deg1", "lpm", "default", "rank1_deg1"),
+        ("default/rank1_pool3", "lpm", "default", "rank1_pool3"),
+        ("default/rank1_oracle", "lpm", "default", "rank1_oracle"),
         ("total/sml", "lpm", "total", "sml"))
+#: Fits refitted in a second pass, with what the first pass of the whole case gave.
+SECOND_PASS = ("default/rank1_oracle",)
+#: Diagnostic variants of ``default/rank1``, run only when ``--fits`` names them.
+ON_REQUEST = ("default/rank1_deg1", "default/rank1_pool3", "default/rank1_oracle")
+
+
+def _pooled(smooth_log, pool: int):
+    """``_smooth_log`` of the means of ``t_k`` over ``pool`` neighbouring lines (fewer at
+    the band's edges), as if each had ``pool`` times the degrees of freedom."""
+    def pooled(x, t, M):
+        k = np.ones(pool)
+        tp = np.convolve(t, k, "same") / np.convolve(np.ones_like(t), k, "same")
+        return smooth_log(x, tp, pool * M)
+    return pooled
+
+
+def _fit_rank1(frf, case: dict, cfg: str, degree: int | None = None,
+               given: tuple[np.ndarray, np.ndarray] | None = None, pool: int = 1):
+    """``fit_frf(distortion="rank1")``; with ``degree`` the smoothing polynomials of
+    ``s_k`` and ``T_k`` of that degree (instead of
+    :data:`cubli_sysid.fit.distortion.SMOOTH_DEGREE`), with ``given = (s, T)`` these
+    ``s_k`` and ``T_k`` instead of the run's own (``G_0`` stays the run's plain SML fit),
+    with ``pool > 1`` the 3-dof variances averaged over ``pool`` neighbouring lines
+    before their cubic (:func:`_pooled`).
+    Benchmark-only: each is set by patching the modules in this (worker) process for the
+    one call, not through the package's interface."""
+    orig_deg, orig_for_fit = fit_distortion.SMOOTH_DEGREE, fit_estimator.distortion_for_fit
+    orig_smooth = fit_distortion._smooth_log
+
+    def for_fit(frf_, rows, prob, p0):
+        d = orig_for_fit(frf_, rows, prob, p0)
+        if d.s.shape != given[0].shape:
+            raise ValueError("rank1_oracle: the run fitted a different set of lines")
+        return dataclasses.replace(d, s=given[0], T=given[1])
+
+    try:
+        if degree is not None:
+            fit_distortion.SMOOTH_DEGREE = degree
+        if given is not None:
+            fit_estimator.distortion_for_fit = for_fit
+        if pool > 1:
+            fit_distortion._smooth_log = _pooled(orig_smooth, pool)
+        return fit_frf(frf, cost="sml", distortion="rank1", n_starts=case["starts"],
+                       **FITS[cfg])
+    finally:
+        fit_distortion.SMOOTH_DEGREE = orig_deg
+        fit_estimator.distortion_for_fit = orig_for_fit
+        fit_distortion._smooth_log = orig_smooth
 
 
 def run_one(job: tuple) -> dict:
@@ -114,29 +178,41 @@ def run_one(job: tuple) -> dict:
                          "statistic": [tr[s]["statistic"] for s in OUTPUTS]}
     if case["frf_only"]:
         return out
-    results: dict = {}
     for name, fk, cfg, cost in RUNS:
-        if name not in case["fits"]:
-            continue
-        t_fit = time.process_time()
-        if cost == "rank1":
-            res = fit_frf(frfs[fk], cost="sml", distortion="rank1", n_starts=case["starts"],
-                          **FITS[cfg])
-        else:
-            res = fit_frf(frfs[fk], cost=cost, n_starts=case["starts"], **FITS[cfg])
-        results[name] = res
-        u, v = res.uncertainty, res.validation
-        out["fits"][name] = {
-            "free": list(res.free), "est": [getattr(res.params, n) for n in res.free],
-            "std": [res.std[n] for n in res.free], "t95": u["t95"],
-            "crb": [res.crb_std[n] for n in res.free], "cost": res.cost,
-            "expected": res.expected_cost, "cost_std": res.cost_std, "z": v["z"],
-            "model_error": res.verdict == "model error",
-            "beyond_nonlinear": bool(res.verdict == "model error"
-                                     and not v["within_nonlinear"]),
-            "nonlinear": bool(v["nonlinear"]), "method": u["method"],
-            "converged": bool(res.converged), "seconds": time.process_time() - t_fit}
+        if name in case["fits"] and name not in SECOND_PASS:
+            out["fits"][name] = _fit_record(frfs[fk], case, cfg, cost)
     return out
+
+
+def refit_oracle(job: tuple) -> dict:
+    """Second pass of one experiment: ``default/rank1_oracle``, the rank-one fit with the
+    case's mean ``s_k`` and ``T_k`` (``job = (frf, case, s, T)``)."""
+    frf, case, s, T = job
+    return _fit_record(frf, case, "default", "rank1_oracle", given=(s, T))
+
+
+def _fit_record(frf, case: dict, cfg: str, cost: str, given: tuple | None = None) -> dict:
+    """One fit of one experiment (:data:`RUNS`) and what the summaries need of it."""
+    t_fit = time.process_time()
+    if cost.startswith("rank1"):
+        res = _fit_rank1(frf, case, cfg, degree=1 if cost == "rank1_deg1" else None,
+                         given=given, pool=3 if cost == "rank1_pool3" else 1)
+    else:
+        res = fit_frf(frf, cost=cost, n_starts=case["starts"], **FITS[cfg])
+    u, v = res.uncertainty, res.validation
+    dist = res.distortion or {}
+    return {
+        "free": list(res.free), "est": [getattr(res.params, n) for n in res.free],
+        "std": [res.std[n] for n in res.free], "t95": u["t95"],
+        "crb": [res.crb_std[n] for n in res.free], "cost": res.cost,
+        "expected": res.expected_cost, "cost_std": res.cost_std, "z": v["z"],
+        "model_error": res.verdict == "model error",
+        "beyond_nonlinear": bool(res.verdict == "model error"
+                                 and not v["within_nonlinear"]),
+        "nonlinear": bool(v["nonlinear"]), "method": u["method"],
+        "converged": bool(res.converged), "seconds": time.process_time() - t_fit,
+        "s": np.array(dist.get("s", [])),
+        "T": np.array(dist.get("T_re", [])) + 1j * np.array(dist.get("T_im", []))}
 
 
 def _mc_crb(G: np.ndarray, truth: dict, rows: list[int], free: list[str],
@@ -320,17 +396,27 @@ def run_case(runs: int, coulomb: float, seed: int, transient_periods: int = 1,
              workers: int = 2, noise: dict | None = None,
              fits: list[str] | None = None) -> dict:
     """``runs`` experiments of one case, on ``workers`` processes; the summaries
-    (``fits``: the :data:`RUNS` names to fit, default all; ``default/sml`` always)."""
+    (``fits``: the :data:`RUNS` names to fit, default all but :data:`ON_REQUEST`;
+    ``default/sml`` always)."""
     names = [r[0] for r in RUNS]
-    fits = names if fits is None else ["default/sml"] + [f for f in fits if f != "default/sml"]
+    fits = ([n for n in names if n not in ON_REQUEST] if fits is None
+            else ["default/sml"] + [f for f in fits if f != "default/sml"])
     unknown = [f for f in fits if f not in names]
     if unknown:
         raise SystemExit(f"--fits: unknown {', '.join(unknown)}; choose {', '.join(names)}")
+    if "default/rank1_oracle" in fits and "default/rank1" not in fits:
+        fits = [*fits, "default/rank1"]  # the oracle's s_k and T_k are its mean
     case = {"coulomb": coulomb, "seed": seed, "transient_periods": transient_periods,
             "slow_loop": slow_loop, "frf_only": frf_only, "starts": starts,
             "noise": noise or {}, "fits": fits}
     with ProcessPoolExecutor(workers) as ex:
         recs = list(ex.map(run_one, [(i, case) for i in range(runs)], chunksize=4))
+        if "default/rank1_oracle" in fits and not frf_only:
+            s = np.mean([r["fits"]["default/rank1"]["s"] for r in recs], axis=0)
+            T = np.mean([r["fits"]["default/rank1"]["T"] for r in recs], axis=0)
+            jobs = [(r["frf_data"], case, s, T) for r in recs]
+            for r, rec in zip(recs, ex.map(refit_oracle, jobs, chunksize=4), strict=True):
+                r["fits"]["default/rank1_oracle"] = rec
     out = {"case": case, "runs": runs, "frf": summarize_frfs(recs)}
     if not frf_only:
         out["fits"] = summarize_fits(recs)
@@ -350,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frf-only", action="store_true", help="estimate only, no fits")
     ap.add_argument("--starts", type=int, default=4, help="optimiser starts of each fit")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--fits", help="comma-separated fits to run (default all): "
+    ap.add_argument("--fits", help="comma-separated fits to run (default all but "
+                    f"{', '.join(ON_REQUEST)}): "
                     + ", ".join(r[0] for r in RUNS))
     args = ap.parse_args(argv)
     cases = args.coulomb if args.coulomb is not None else [0.0, SimSettings().coulomb]

@@ -71,3 +71,48 @@ def test_lpm_without_transient_periods_gives_an_unbiased_frf():
         assert v["bias_chi2_p"] > 1e-3, (name, v)
         assert v["bias_over_std_max"] < 0.2 + 3 * se, (name, v)
     assert out["frf"]["skip"]["omega_w"]["bias_chi2_p"] < 1e-6
+
+
+def test_rank1_variants_use_the_given_distortion_and_restore_the_module():
+    """The benchmark's ``rank1_oracle`` and ``rank1_deg1`` fits (one friction run): the
+    run's own ``s_k`` and ``T_k`` given back reproduce the plain rank-one fit; other given
+    values are what the fit weights with and change the estimate; degree 1 smooths ``s_k``
+    as a straight line in log f (its log is then linear); the module is restored."""
+    import numpy as np
+
+    from cubli_sysid.fit import distortion, estimator
+
+    mc = _mc()
+    case = {"starts": 2}
+    design = mc.design_multisine(seed=1 + 170_000, transient_periods=1)
+    sim = mc.simulate_edge(design, mc.TRUE, controller_params=mc.NOM,
+                           settings=mc.SimSettings(coulomb=6e-4), seed=170_000)
+    frf = mc.estimate_frf(design, sim.experiment.realizations, transient="lpm")
+    own = mc._fit_rank1(frf, case, "default")
+    s = np.array(own.distortion["s"])
+    T = np.array(own.distortion["T_re"]) + 1j * np.array(own.distortion["T_im"])
+    same = mc._fit_rank1(frf, case, "default", given=(s, T))
+    assert np.isclose(same.params.C_w, own.params.C_w, rtol=1e-9, atol=0)
+    other = mc._fit_rank1(frf, case, "default", given=(3 * s + 1e-3, 0 * T))
+    assert np.allclose(other.distortion["s"], 3 * s + 1e-3)
+    assert np.allclose(other.distortion["T_re"], 0) and np.allclose(other.distortion["T_im"], 0)
+    assert not np.isclose(other.params.C_w, own.params.C_w, rtol=1e-4, atol=0)
+    # smoothed t_k = s_k + noise_k = s_k (1 + 1 / ratio_k): its log is the polynomial plus
+    # a multiple of the leverage, for degree 1 a quadratic in log f (for 3, degree 6)
+    x = np.log(np.asarray(frf.f, dtype=float))
+
+    def quadratic_residual(res):
+        d = res.distortion
+        s_, r = np.array(d["s"]), np.array(d["ratio_along_g"])
+        k = s_ > 0
+        y = np.log(s_[k] * (1 + 1 / r[k]))
+        return np.max(np.abs(np.polyval(np.polyfit(x[k], y, 2), x[k]) - y)), k.sum()
+
+    res1, n1 = quadratic_residual(mc._fit_rank1(frf, case, "default", degree=1))
+    res3, n3 = quadratic_residual(own)
+    assert n1 > 10 and n3 > 10
+    assert res1 < 1e-8 < 1e-3 < res3
+    with pytest.raises(ValueError, match="different set of lines"):
+        mc._fit_rank1(frf, case, "default", given=(s[:-1], T[:-1]))
+    assert distortion.SMOOTH_DEGREE == 3
+    assert estimator.distortion_for_fit is distortion.distortion_for_fit

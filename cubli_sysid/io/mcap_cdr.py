@@ -13,9 +13,11 @@ encapsulation header; a sequence's elements aligned only when it is not empty). 
 :class:`Unsupported` -- and the caller decodes those messages with the stock decoder, which
 then gives its own values or error -- for anything outside what it verifies: parameter-list
 CDR, ``wstring`` fields, field paths that do not lead to a number (bool and strings
-included), indexes out of range, or any read past the end of a message. Every sequence
-length is bounded by the bytes left in its message before anything is walked, so a hostile
-length costs nothing.
+included), indexes out of range, any read past the end of a message, or a string that
+is not UTF-8 (every string is checked, as the stock decoder decodes it: its length - 1
+bytes, strict; one vectorised test finds the non-ASCII ones, only those are decoded).
+Every sequence length is bounded by the bytes left in its message before anything is
+walked, so a hostile length costs nothing.
 """
 
 from __future__ import annotations
@@ -109,6 +111,9 @@ class _Walker:
             self.targets.setdefault(tuple(t), []).append(i)
         self.found: dict[int, tuple[str, np.ndarray, np.ndarray | None]] = {}
         self.complex_found: dict[int, tuple] = {}
+        #: per string read: CDR offset of its first byte, length prefix (0 for a
+        #: masked-off message); the stock decoder decodes length - 1 bytes
+        self.strings: list[tuple[np.ndarray, np.ndarray]] = []
 
     def _hit(self, path: tuple, typ: str, pos: np.ndarray, mask: np.ndarray | None) -> None:
         for i in self.targets.get(path, ()):
@@ -154,7 +159,9 @@ class _Walker:
         n = self.b.read(pos, "uint32", mask).astype(np.int64)
         if mask is not None:
             n = np.where(mask, n, 0)
-        return pos + 4 + n
+        pos = pos + 4
+        self.strings.append((pos, n))
+        return pos + n
 
     def _field(self, fld: Any, pos: np.ndarray, mask: np.ndarray | None,
                path: tuple) -> np.ndarray:
@@ -222,6 +229,44 @@ def _loop_count(n: np.ndarray) -> int:
     if m > MAX_LOOPED_ELEMENTS:
         raise Unsupported("a long array of strings or structures")
     return m
+
+
+#: The high bit of each byte of an 8-byte word: its bytes are ASCII when none is set;
+#: ``_LAST_HIGH[r]`` those of its last ``r`` bytes (read little-endian).
+_HIGH = 0x8080808080808080
+_LAST_HIGH = np.array([_HIGH & ~((1 << 8 * (8 - r)) - 1) for r in range(9)], np.uint64)
+
+
+def check_utf8(buf: np.ndarray, first: np.ndarray, size: np.ndarray) -> None:
+    """Raise Unsupported unless every ``buf[first[i]:first[i] + size[i]]`` decodes as
+    UTF-8 (``bytes.decode("utf-8")``, strict, as the stock decoder decodes a string).
+
+    The strings that are not ASCII (always UTF-8) are found by a test of the high bits of
+    8-byte words, vectorised over the strings, from each string's end back (one step per
+    8 bytes of the longest; ``first >= 8`` as a CDR string follows its message's 4-byte
+    header and its own 4-byte length); only those are decoded, each distinct one once.
+    """
+    keep = size > 0  # (mcap_ros2 decodes no byte of a string of length 0 or 1)
+    if not keep.all():
+        first, size = first[keep], size[keep]
+    odd = np.zeros(first.size, bool)
+    at, left, idx = first + size - 8, size, None  # the word ending each string
+    while at.size:
+        hit = (gather(buf, at, "<u8") & _LAST_HIGH[np.minimum(left, 8)]) != 0
+        if hit.any():
+            odd[hit if idx is None else idx[hit]] = True
+        more = left > 8  # the strings with bytes before that word: the word before
+        if not more.any():
+            break
+        idx = np.flatnonzero(more) if idx is None else idx[more]
+        at, left = at[more] - 8, left[more] - 8
+    odd = np.flatnonzero(odd)
+    for text in {buf[a:a + k].tobytes() for a, k in zip(first[odd].tolist(),
+                                                         size[odd].tolist(), strict=True)}:
+        try:
+            text.decode("utf-8")
+        except UnicodeDecodeError:
+            raise Unsupported("a string that is not UTF-8") from None
 
 
 def min_size(msgdefs: dict, ftype: Any, seen: tuple) -> int:
@@ -366,14 +411,18 @@ class _Layout:
     same values at the same prefix offsets is walked exactly alike, so its fields are at
     the same offsets. ``checks``: (offset, type, value) of each prefix the walk read.
     ``reads``: per plan, where its value and its stamp are (:func:`_plan_reads`);
-    ``width``: bytes from a message's CDR origin to the end of the last prefix or field
-    read.
+    ``width``: bytes from a message's CDR origin to the end of the last prefix, field or
+    string read. ``strings``: (offset, bytes) of each string the stock decoder decodes
+    (:func:`check_utf8`); ``words``: unsigned reads (offset, type, mask) whose masked bits
+    are the high bits of exactly their bytes (:func:`_words`), for the one test of them.
     """
 
     length: int
     checks: tuple[tuple[int, str, int], ...]
     reads: tuple[tuple[Any, Any], ...]
     width: int
+    strings: tuple[tuple[int, int], ...] = ()
+    words: tuple[tuple[int, str, int], ...] = ()
 
 
 #: Layouts learnt per channel (distinct string lengths, sequence sizes); messages of no
@@ -398,7 +447,50 @@ def _learn(buf: np.ndarray, origin: int, end: int, defs: dict, schema_name: str,
         for spec in (val, *((stamp[1:3], stamp[3:]) if isinstance(stamp, tuple) else ())):
             if isinstance(spec, tuple) and len(spec) == 2:
                 ends.append(spec[1] + PRIMITIVE_SIZES[spec[0]])
-    return _Layout(end - origin, tuple(rec.log), reads, max(ends, default=1))
+    strings = tuple((int(p[0]), int(n[0]) - 1) for p, n in w.strings if n[0] > 1)
+    ends += [off + k for off, k in strings]
+    width = max(ends, default=1)
+    return _Layout(end - origin, tuple(rec.log), reads, width, strings,
+                   _words(strings, width, order))
+
+
+def _words(strings: Sequence[tuple[int, int]], width: int, order: str
+           ) -> tuple[tuple[int, str, int], ...]:
+    """Reads (offset, type, mask) of 8 bytes (4 if ``width < 8``) inside the first
+    ``width`` bytes, whose ``mask`` (for byte order ``order``) keeps the high bit of each
+    byte of the ``strings`` ((offset, bytes), inside ``width``) they hold: each read from
+    the first string byte not held yet (or ending at ``width``), so that short strings
+    close together share one."""
+    todo = sorted({b for off, k in strings for b in range(off, off + k)})
+    size, typ = (8, "uint64") if width >= 8 else (4, "uint32")
+    out, i = [], 0
+    while i < len(todo):
+        at = min(todo[i], width - size)
+        mask = 0
+        while i < len(todo) and todo[i] < at + size:
+            j = todo[i] - at
+            mask |= 0x80 << 8 * (j if order == "<" else size - 1 - j)
+            i += 1
+        out.append((at, typ, mask))
+    return tuple(out)
+
+
+def _strings_utf8(cols: _Columns, lay: _Layout) -> None:
+    """Raise Unsupported unless every string of the layout ``lay`` decodes as UTF-8 in
+    every message of ``cols``: an OR of each word holding their bytes over the messages (a
+    view of it in the rows), masked; :func:`check_utf8` of the messages where one of those
+    bytes is not ASCII."""
+    for off, typ, mask in lay.words:
+        if int(np.bitwise_or.reduce(cols(off, typ))) & mask:
+            break
+    else:
+        return
+    odd = np.zeros(cols.origin.size, bool)
+    for off, typ, mask in lay.words:
+        odd |= (cols(off, typ) & np.uint64(mask)) != 0
+    origin = cols.origin[odd]
+    check_utf8(cols.buf, np.concatenate([origin + off for off, _k in lay.strings]),
+               np.repeat(np.array([k for _off, k in lay.strings], np.int64), origin.size))
 
 
 def _plan_reads(rec: _Recorder, w: _Walker, defs: dict, plans: Sequence[tuple]
@@ -509,7 +601,9 @@ def _matching(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lay: _Layout
 
 def _read_fixed(cols: _Columns, lt: np.ndarray, lay: _Layout) -> list[tuple]:
     """``(t_ns, values)`` per plan of the messages of ``cols`` (of the layout ``lay``): the
-    values of :func:`_evaluate` over the walk, read at the layout's offsets."""
+    values of :func:`_evaluate` over the walk, read at the layout's offsets (Unsupported,
+    as the walk, if a string does not decode as UTF-8)."""
+    _strings_utf8(cols, lay)
     res = []
     times: dict = {}  # (plans of one stamp read it once)
     for val, stamp in lay.reads:
@@ -597,6 +691,9 @@ def _decode_order(buf: np.ndarray, origin: np.ndarray, end: np.ndarray, lt: np.n
         last = w.walk(defs[schema_name], np.zeros(rest.size, dtype=np.int64), None, ())
         if np.any(batch.origin + last > batch.end):
             raise Unsupported("message shorter than its schema")
+        if w.strings:  # (inside their messages: checked after the end)
+            at, prefix = (np.concatenate(x) for x in zip(*w.strings, strict=True))
+            check_utf8(buf, np.tile(batch.origin, len(w.strings)) + at, prefix - 1)
         got = _evaluate(batch, w, lt[rest], defs, plans)
         if rest.size == n:
             return got
