@@ -387,6 +387,10 @@ def summarize_fits(recs: list[dict]) -> dict:
             "converged_fraction": float(np.mean([x["converged"] for x in fr])),
             "cpu_seconds_mean": float(np.mean([x["seconds"] for x in fr])),
         }
+        if len(fr[0]["T"]):  # the rank-one fits: the estimated T_k, median per line
+            T = np.array([x["T"] for x in fr])
+            out[name]["T_median_re"] = np.median(T.real, axis=0).tolist()
+            out[name]["T_median_im"] = np.median(T.imag, axis=0).tolist()
     out["bla"] = bla
     return out
 

@@ -285,19 +285,18 @@ def test_fit_on_synthetic_spectra_cost_matches_its_expectation():
 
 
 def test_refused_combinations(frf):
-    rows = [0, 1, 2]
-    assert resolve_distortion("none", frf, rows, "paper", "total") == "none"
-    assert resolve_distortion("rank1", frf, rows, "sml", "noise") == "rank1"
+    assert resolve_distortion("none", frf, "paper", "total") == "none"
+    assert resolve_distortion("rank1", frf, "sml", "noise") == "rank1"
     with pytest.raises(CubliError, match="--distortion: unknown"):
-        resolve_distortion("auto", frf, rows, "sml", "noise")
+        resolve_distortion("auto", frf, "sml", "noise")
     for args, match in ((("paper", "noise"), "--cost sml"), (("sml", "total"), "--weight noise")):
         with pytest.raises(CubliError, match=match):
-            resolve_distortion("rank1", frf, rows, *args)
+            resolve_distortion("rank1", frf, *args)
     with pytest.raises(CubliError, match="--distortion: unknown"):
-        resolve_distortion("rank2", frf, rows, "sml", "noise")
+        resolve_distortion("rank2", frf, "sml", "noise")
     few = synthetic(6, R=3)
     with pytest.raises(CubliError, match="R >= 4"):
-        resolve_distortion("rank1", few, rows, "sml", "noise")
+        resolve_distortion("rank1", few, "sml", "noise")
 
 
 def test_cli_distortion_option(cli, frf, tmp_path):

@@ -72,10 +72,9 @@ DISTORTIONS: tuple[str, ...] = ("none", "rank1")
 SMOOTH_DEGREE = 3
 
 
-def resolve_distortion(distortion: str, frf: FRFData, rows: Sequence[int], cost_key: str,
-                       weight_key: str) -> str:
-    """The distortion model used for ``distortion`` (``rows``: the fitted elements), given
-    the resolved cost and weighting.
+def resolve_distortion(distortion: str, frf: FRFData, cost_key: str, weight_key: str) -> str:
+    """The distortion model used for ``distortion``, given the resolved cost and
+    weighting.
 
     Raises
     ------

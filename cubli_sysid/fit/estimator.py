@@ -463,7 +463,7 @@ def fit_frf(
     cost_key, cost_note = resolve_cost(frf, cost)
     frf, left_out = _drop_singular_lines(frf, rows, weight)
     weighting = make_weighting(frf, rows, "auto" if weight is None else weight)
-    dist_key = resolve_distortion(distortion, frf, rows, cost_key, weighting.key)
+    dist_key = resolve_distortion(distortion, frf, cost_key, weighting.key)
     prob, opt, p_hat, frf_w, weighting = _minimise(
         frf, rows, model_rows, weighting, start, free_t, model, cost_key, n_starts, seed,
         max_nfev, dist_key)
